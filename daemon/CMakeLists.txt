@@ -14,6 +14,7 @@ add_library(nf_offline
   offline/pipeline.cpp
   offline/plot.cpp
   offline/report.cpp
+  offline/tracking.cpp
 )
 target_include_directories(nf_offline PUBLIC ${NF_INCLUDE_ROOT})
 target_link_libraries(nf_offline PUBLIC nf_session nf_estimator Threads::Threads PRIVATE nf_warnings)
@@ -28,3 +29,6 @@ target_sources(nf_sim_rig PRIVATE sim/plant_contact.cpp)
 target_sources(nf_runtime PRIVATE runtime/haptic_path.cpp runtime/calibration.cpp)
 target_link_libraries(nf_runtime PUBLIC nf_haptic nf_offline)
 target_sources(nailforce PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/cli/calibrate_command.cpp)
+
+# Issue 10: `nailforce view` (docs/view.md).
+add_subdirectory(view)

@@ -9,11 +9,10 @@
 
 #include <algorithm>
 #include <chrono>
-#include <random>
 #include <map>
-#include <vector>
-
 #include <opencv2/imgproc.hpp>
+#include <random>
+#include <vector>
 
 #include "estimator/direction/classifier.h"
 #include "tools/phantom/phantom.h"
@@ -32,12 +31,18 @@ void percentiles(benchmark::State& state, std::vector<double>& us) {
 Eigen::Vector3d force_of(int c, std::mt19937_64& g) {
   std::uniform_real_distribution<double> u(2, 3);
   switch (c) {
-    case 0: return {u(g), 0, u(g)};
-    case 1: return {-u(g), 0, u(g)};
-    case 2: return {0, u(g), u(g)};
-    case 3: return {0, -u(g), u(g)};
-    case 4: return {0, 0, u(g) + 1.5};
-    default: return {0, 0, 0.2};
+    case 0:
+      return {u(g), 0, u(g)};
+    case 1:
+      return {-u(g), 0, u(g)};
+    case 2:
+      return {0, u(g), u(g)};
+    case 3:
+      return {0, -u(g), u(g)};
+    case 4:
+      return {0, 0, u(g) + 1.5};
+    default:
+      return {0, 0, 0.2};
   }
 }
 
@@ -124,17 +129,23 @@ void BM_Stage(benchmark::State& state) {
   for (auto _ : state) {
     const cv::Mat& img = f.frames[i++ % f.frames.size()];
     switch (stage) {
-      case 0: viewer.prepare(img, view); break;                       // reduce, background, pose
-      case 1: benchmark::DoNotOptimize(intra.run(view).ok); break;     // corners, pairs, RANSAC
-      case 2: canvas = sample(view.intensity, compose(sr.warp().map, cv::Matx33d::eye()), cv::INTER_CUBIC); break;
+      case 0:
+        viewer.prepare(img, view);
+        break;  // reduce, background, pose
+      case 1:
+        benchmark::DoNotOptimize(intra.run(view).ok);
+        break;  // corners, pairs, RANSAC
+      case 2:
+        canvas = sample(view.intensity, compose(sr.warp().map, cv::Matx33d::eye()), cv::INTER_CUBIC);
+        break;
       default:
         x = features(sr.reference_canvas(), sr.reference_canvas(), f.atlas->features);
         benchmark::DoNotOptimize(decide(*f.atlas, x).label);
         break;
     }
   }
-  static const char* names[] = {"view (reduce, background, pose)", "intrafinger (pairs, RANSAC)", "warp to the atlas canvas",
-                                "features + PCA-LDA + Bayes"};
+  static const char* names[] = {"view (reduce, background, pose)", "intrafinger (pairs, RANSAC)",
+                                "warp to the atlas canvas", "features + PCA-LDA + Bayes"};
   state.SetLabel(names[std::clamp(stage, 0, 3)]);
 }
 BENCHMARK(BM_Stage)->DenseRange(0, 3)->Unit(benchmark::kMicrosecond);

@@ -14,13 +14,12 @@
 //
 //   direction_study [--subjects 15] [--population 0] [--size 320x240] [--threads 2]
 //                   [--folds 5] [--intrafinger similarity|homography] [--out DIR]
-//                   [--no-variants] [--no-sweep]
+//                   [--no-variants] [--no-sweep] [--sweep-resolutions 2,3,...,50]
+#include <CLI/CLI.hpp>
 #include <chrono>
 #include <cstdio>
 #include <fstream>
 #include <map>
-
-#include <CLI/CLI.hpp>
 #include <nlohmann/json.hpp>
 #include <opencv2/imgproc.hpp>
 
@@ -152,9 +151,14 @@ int main(int argc, char** argv) {
   app.add_option("--folds", folds, "Subject folds for the variants and the sweep")->capture_default_str();
   app.add_option("--out", out_dir)->capture_default_str();
   app.add_option("--intrafinger", intrafinger, "similarity, affine or homography (000)")->capture_default_str();
-  app.add_option("--resolution", resolution, "N of the headline figures (variants: 30, sweep: all)")->capture_default_str();
+  app.add_option("--resolution", resolution, "N of the headline figures (variants: 30, sweep: all)")
+      ->capture_default_str();
   app.add_flag("--no-variants", no_variants);
   app.add_flag("--no-sweep", no_sweep);
+  std::vector<int> sweep_ns = {2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30, 40, 50};
+  app.add_option("--sweep-resolutions", sweep_ns, "N of the resolution sweep (N = 50 is the slow one)")
+      ->delimiter(',')
+      ->capture_default_str();
   CLI11_PARSE(app, argc, argv);
   std::sscanf(size.c_str(), "%dx%d", &po.size.width, &po.size.height);
   std::filesystem::create_directories(out_dir);
@@ -173,13 +177,14 @@ int main(int argc, char** argv) {
     std::ofstream(std::filesystem::path(out_dir) / "study.json") << js.dump(2) << "\n";
   };
   char line[2048];
-  std::snprintf(line, sizeof line,
-                "# Direction study: %d phantom subjects (population %llu), %dx%d\n\n"
-                "Training: %d recordings × %d images per class; test: %d × %d; intrafinger model %s; headline figures at "
-                "%d×%d. Rendered and registered in %.0f s.\n\n",
-                po.subjects, static_cast<unsigned long long>(po.population_seed), po.size.width, po.size.height,
-                po.train_recordings, po.train_per_class, po.test_recordings, po.test_per_class, intrafinger.c_str(),
-                resolution, resolution, seconds_since(t0));
+  std::snprintf(
+      line, sizeof line,
+      "# Direction study: %d phantom subjects (population %llu), %dx%d\n\n"
+      "Training: %d recordings × %d images per class; test: %d × %d; intrafinger model %s; headline figures at "
+      "%d×%d. Rendered and registered in %.0f s.\n\n",
+      po.subjects, static_cast<unsigned long long>(po.population_seed), po.size.width, po.size.height,
+      po.train_recordings, po.train_per_class, po.test_recordings, po.test_per_class, intrafinger.c_str(), resolution,
+      resolution, seconds_since(t0));
   md += line;
 
   // Registration quality.
@@ -201,11 +206,13 @@ int main(int argc, char** argv) {
             ++failed;
             continue;
           }
-          ec.push_back(f.coarse_err_px), ef.push_back(f.fine_err_px), db.push_back(f.nail_dice_before), da.push_back(f.nail_dice_after);
+          ec.push_back(f.coarse_err_px), ef.push_back(f.fine_err_px), db.push_back(f.nail_dice_before),
+              da.push_back(f.nail_dice_after);
         }
       }
     }
-    const Stats sn = stats(nail), sb = stats(before), sa = stats(after), sec = stats(ec), sef = stats(ef), sdb = stats(db), sda = stats(da);
+    const Stats sn = stats(nail), sb = stats(before), sa = stats(after), sec = stats(ec), sef = stats(ef),
+                sdb = stats(db), sda = stats(da);
     std::snprintf(line, sizeof line,
                   "## Registration\n\n"
                   "| measure | mean | min | max |\n|---|---|---|---|\n"
@@ -214,21 +221,32 @@ int main(int argc, char** argv) {
                   "| true nail warped to the atlas vs disk, Dice — elastic warp (after) | %.3f | %.3f | %.3f |\n"
                   "| true nail, frame vs reference, Dice — unregistered (before) | %.3f | %.3f | %.3f |\n"
                   "| true nail, frame vs reference, Dice — intrafinger registered (after) | %.3f | %.3f | %.3f |\n\n",
-                  nail.size(), sn.mean, sn.min, sn.max, sb.mean, sb.min, sb.max, sa.mean, sa.min, sa.max, sdb.mean, sdb.min,
-                  sdb.max, sda.mean, sda.min, sda.max);
+                  nail.size(), sn.mean, sn.min, sn.max, sb.mean, sb.min, sb.max, sa.mean, sa.min, sa.max, sdb.mean,
+                  sdb.min, sdb.max, sda.mean, sda.min, sda.max);
     md += line;
-    std::snprintf(line, sizeof line,
-                  "Intrafinger alignment error over the nail (working px; 1 px = 1/%d of the image width): silhouette "
-                  "similarity alone median %.2f, p95 %.2f; after the correlation pairs and RANSAC median %.2f, p95 %.2f. "
-                  "Frames not registered: %d of %d; references unusable: %d; folded atlas pixels: %d.\n\n",
-                  std::min(320, po.size.width), sec.median, sec.p95, sef.median, sef.p95, failed, frames, bad_refs, folds_px);
+    std::snprintf(
+        line, sizeof line,
+        "Intrafinger alignment error over the nail (working px; 1 px = 1/%d of the image width): silhouette "
+        "similarity alone median %.2f, p95 %.2f; after the correlation pairs and RANSAC median %.2f, p95 %.2f. "
+        "Frames not registered: %d of %d; references unusable: %d; folded atlas pixels: %d.\n\n",
+        std::min(320, po.size.width), sec.median, sec.p95, sef.median, sef.p95, failed, frames, bad_refs, folds_px);
     md += line;
-    js["registration"] = {{"nail_dice_mean", sn.mean}, {"nail_dice_min", sn.min}, {"atlas_dice_before_mean", sb.mean},
-                          {"atlas_dice_before_min", sb.min}, {"atlas_dice_after_mean", sa.mean}, {"atlas_dice_after_min", sa.min},
-                          {"frame_dice_before_mean", sdb.mean}, {"frame_dice_after_mean", sda.mean},
-                          {"coarse_err_median_px", sec.median}, {"coarse_err_p95_px", sec.p95},
-                          {"fine_err_median_px", sef.median}, {"fine_err_p95_px", sef.p95}, {"failed_frames", failed},
-                          {"frames", frames}, {"failed_references", bad_refs}, {"folds", folds_px}};
+    js["registration"] = {{"nail_dice_mean", sn.mean},
+                          {"nail_dice_min", sn.min},
+                          {"atlas_dice_before_mean", sb.mean},
+                          {"atlas_dice_before_min", sb.min},
+                          {"atlas_dice_after_mean", sa.mean},
+                          {"atlas_dice_after_min", sa.min},
+                          {"frame_dice_before_mean", sdb.mean},
+                          {"frame_dice_after_mean", sda.mean},
+                          {"coarse_err_median_px", sec.median},
+                          {"coarse_err_p95_px", sec.p95},
+                          {"fine_err_median_px", sef.median},
+                          {"fine_err_p95_px", sef.p95},
+                          {"failed_frames", failed},
+                          {"frames", frames},
+                          {"failed_references", bad_refs},
+                          {"folds", folds_px}};
     flush();
   }
 
@@ -242,15 +260,17 @@ int main(int argc, char** argv) {
     const auto t = std::chrono::steady_clock::now();
     const Evaluation ev = cross_subject(train, test, po.subjects, po.subjects, rc, fs, ts);
     md += ev.tables("Leave one subject out: atlas without the test subject (no individual training), layer 1");
-    std::snprintf(line, sizeof line, "\n(%d atlases built and evaluated in %.0f s.)\n\n", po.subjects, seconds_since(t));
+    std::snprintf(line, sizeof line, "\n(%d atlases built and evaluated in %.0f s.)\n\n", po.subjects,
+                  seconds_since(t));
     md += line;
     js["leave_one_subject_out"] = ev.to_json();
     const Evaluation evc = cross_subject(train, test, po.subjects, po.subjects, rc, fs, ts, true);
-    std::snprintf(line, sizeof line,
-                  "With the common -fy/-fz layer (trained on the atlas subjects only): %s overall, -fy %s, -fz %s, press vs "
-                  "no press %s.\n\n",
-                  pct(evc.overall().all.rate()).c_str(), pct(evc.overall().per_class[kMinusFy].rate()).c_str(),
-                  pct(evc.overall().per_class[kMinusFz].rate()).c_str(), pct(evc.overall().press.rate()).c_str());
+    std::snprintf(
+        line, sizeof line,
+        "With the common -fy/-fz layer (trained on the atlas subjects only): %s overall, -fy %s, -fz %s, press vs "
+        "no press %s.\n\n",
+        pct(evc.overall().all.rate()).c_str(), pct(evc.overall().per_class[kMinusFy].rate()).c_str(),
+        pct(evc.overall().per_class[kMinusFz].rate()).c_str(), pct(evc.overall().press.rate()).c_str());
     md += line;
     js["leave_one_subject_out_common_layer"] = evc.to_json();
     flush();
@@ -267,9 +287,11 @@ int main(int argc, char** argv) {
 
   if (!no_variants) {
     const int vN = 30;
-    md += "\n## Variants (" + std::to_string(std::min(folds, po.subjects)) + "-fold by subject, " + std::to_string(vN) + "×" +
-          std::to_string(vN) + ", layer 1)\n\n"
-          "| variant | features | gain | PC selection | PCs | mirror | shrinkage | accuracy | -fy | -fz | press vs no press |\n"
+    md += "\n## Variants (" + std::to_string(std::min(folds, po.subjects)) + "-fold by subject, " + std::to_string(vN) +
+          "×" + std::to_string(vN) +
+          ", layer 1)\n\n"
+          "| variant | features | gain | PC selection | PCs | mirror | shrinkage | accuracy | -fy | -fz | press vs no "
+          "press |\n"
           "|---|---|---|---|---|---|---|---|---|---|---|\n";
     struct V {
       const char* name;
@@ -303,14 +325,20 @@ int main(int argc, char** argv) {
       const Evaluation ev = cross_subject(trv, tev, po.subjects, folds, rc, f, t);
       const int pcs = train_atlas(trv.X, trv.labels, trv.subjects, rc, f, t).lda.pcs;
       const Scores& o = ev.overall();
-      std::snprintf(line, sizeof line, "| %s | %s | %s | %s | %d | %s | %.1f | %s | %s | %s | %s |\n", v.name, to_string(v.mode),
-                    v.gain ? "yes" : "no", to_string(v.sel), pcs, v.mirror ? "yes" : "no", v.shrink,
+      std::snprintf(line, sizeof line, "| %s | %s | %s | %s | %d | %s | %.1f | %s | %s | %s | %s |\n", v.name,
+                    to_string(v.mode), v.gain ? "yes" : "no", to_string(v.sel), pcs, v.mirror ? "yes" : "no", v.shrink,
                     pct(o.all.rate()).c_str(), pct(o.per_class[kMinusFy].rate()).c_str(),
                     pct(o.per_class[kMinusFz].rate()).c_str(), pct(o.press.rate()).c_str());
       md += line;
       std::fprintf(stderr, "%s", line);
-      jv.push_back({{"variant", v.name}, {"features", to_string(v.mode)}, {"gain", v.gain}, {"pc_selection", to_string(v.sel)},
-                    {"mirror", v.mirror}, {"shrinkage", v.shrink}, {"pcs_all_subjects", pcs}, {"accuracy", o.all.rate()},
+      jv.push_back({{"variant", v.name},
+                    {"features", to_string(v.mode)},
+                    {"gain", v.gain},
+                    {"pc_selection", to_string(v.sel)},
+                    {"mirror", v.mirror},
+                    {"shrinkage", v.shrink},
+                    {"pcs_all_subjects", pcs},
+                    {"accuracy", o.all.rate()},
                     {"press", o.press.rate()}});
     }
     js["variants"] = jv;
@@ -319,7 +347,7 @@ int main(int argc, char** argv) {
   }
 
   if (!no_sweep) {
-    const std::vector<int> Ns = {2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30, 40, 50};
+    const std::vector<int>& Ns = sweep_ns;
     nf::offline::Series cross, same;
     cross.label = "leave subjects out (" + std::to_string(std::min(folds, po.subjects)) + "-fold)";
     cross.color = {200, 80, 0};
@@ -344,7 +372,8 @@ int main(int argc, char** argv) {
     ax.ylabel = "accuracy [%]";
     ax.series = {cross, same};
     ax.ylim = std::make_pair(0.0, 100.0);
-    nf::offline::save_png(std::filesystem::path(out_dir) / "resolution_sweep.png", nf::offline::render_plots({ax}, 1, 720, 420));
+    nf::offline::save_png(std::filesystem::path(out_dir) / "resolution_sweep.png",
+                          nf::offline::render_plots({ax}, 1, 720, 420));
     js["sweep"] = {{"N", cross.x}, {"leave_subjects_out", cross.y}, {"same_subject", same.y}};
   }
 

@@ -3,9 +3,8 @@
 #include <atomic>
 #include <cmath>
 #include <mutex>
-#include <thread>
-
 #include <opencv2/imgproc.hpp>
+#include <thread>
 
 #include "estimator/direction/interfinger.h"
 

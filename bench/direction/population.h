@@ -3,12 +3,11 @@
 // test recording in the phantom's direction mode (000 §II), rendered in memory, each
 // registered against its own zero-force reference (the frame of least force), with the
 // ground truth the phantom knows (poses, nail masks) kept for registration figures.
+#include <Eigen/Core>
 #include <cstdint>
+#include <opencv2/core.hpp>
 #include <string>
 #include <vector>
-
-#include <Eigen/Core>
-#include <opencv2/core.hpp>
 
 #include "estimator/direction/subject.h"
 #include "tools/phantom/phantom.h"
@@ -17,7 +16,7 @@ namespace nf::direction::study {
 
 struct PopulationOptions {
   int subjects = 15;
-  uint64_t population_seed = 0;  // phantom --subject-seed
+  uint64_t population_seed = 0;                    // phantom --subject-seed
   int train_recordings = 10, train_per_class = 2;  // 20 images per class
   int test_recordings = 17, test_per_class = 1;    // 17 images per class, a new pose each
   cv::Size size{320, 240};
@@ -28,7 +27,7 @@ struct Frame {
   int label = -1;
   cv::Mat canvas;  // atlas canvas (empty: registration failed)
   std::string failure;
-  double coarse_err_px = 0, fine_err_px = 0;  // intrafinger alignment error vs truth [working px]
+  double coarse_err_px = 0, fine_err_px = 0;         // intrafinger alignment error vs truth [working px]
   double nail_dice_before = 0, nail_dice_after = 0;  // true nail, frame vs reference
 };
 
@@ -38,7 +37,7 @@ struct Recording {
   cv::Mat reference_canvas;
   std::string failure;  // the reference could not be used
   // Reference registration figures (truth from the phantom).
-  double nail_dice = 0;        // our nail contour vs the true nail
+  double nail_dice = 0;                                // our nail contour vs the true nail
   double atlas_dice_before = 0, atlas_dice_after = 0;  // true nail warped vs atlas disk
   int folds = 0;
   std::vector<Frame> frames;

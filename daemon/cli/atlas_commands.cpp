@@ -7,14 +7,13 @@
 #include <cstdio>
 #include <fstream>
 #include <limits>
-#include <map>
 #include <mutex>
+#include <nlohmann/json.hpp>
 #include <optional>
 #include <sstream>
 #include <thread>
 
-#include <nlohmann/json.hpp>
-
+#include "daemon/cli/connection.h"
 #include "daemon/cli/progress.h"
 #include "daemon/offline/plot.h"
 #include "daemon/session/session.h"
@@ -103,7 +102,8 @@ Prepared prepare(const std::string& path, const RegistrationConfig& config, cons
     for (size_t i = 0; i < s.frame_count(); ++i)
       if (force[i] && force[i]->norm() < least) least = force[i]->norm(), p.reference = int64_t(i);
     if (p.reference < 0)
-      throw Error(path + ": no frame has force coverage, so no zero-force reference can be chosen (give --reference FRAME)");
+      throw Error(path +
+                  ": no frame has force coverage, so no zero-force reference can be chosen (give --reference FRAME)");
     p.reference_force_n = least;
   } else {
     try {
@@ -114,7 +114,8 @@ Prepared prepare(const std::string& path, const RegistrationConfig& config, cons
       throw Error("--reference '" + c.reference + "': expected auto or a frame number");
     }
     if (p.reference < 0 || p.reference >= int64_t(s.frame_count()))
-      throw Error(path + ": --reference " + c.reference + " is not a frame (0.." + std::to_string(s.frame_count() - 1) + ")");
+      throw Error(path + ": --reference " + c.reference + " is not a frame (0.." + std::to_string(s.frame_count() - 1) +
+                  ")");
     p.reference_force_n = force[size_t(p.reference)] ? force[size_t(p.reference)]->norm() : NAN;
   }
   std::unique_ptr<SubjectRegistration> sr;
@@ -172,7 +173,8 @@ Prepared prepare(const std::string& path, const RegistrationConfig& config, cons
     p.canvases.push_back(std::move(canvas[k]));
   }
   if (!c.quiet) {
-    std::fprintf(stderr, "%s: subject %s, %zu frames, %zu labelled (%s), %zu registered, reference frame %lld (%.2f N)\n",
+    std::fprintf(stderr,
+                 "%s: subject %s, %zu frames, %zu labelled (%s), %zu registered, reference frame %lld (%.2f N)\n",
                  path.c_str(), p.subject.c_str(), p.total, p.total - p.unlabelled, p.label_source.c_str(),
                  p.frames.size(), static_cast<long long>(p.reference), p.reference_force_n);
     for (const auto& m : p.problems) std::fprintf(stderr, "  not registered: %s\n", m.c_str());
@@ -236,6 +238,34 @@ struct AtlasCommands::Impl {
   CLI::App* build = nullptr;
   CLI::App* sweep = nullptr;
   CLI::App* classify = nullptr;
+  CLI::App* load = nullptr;       // atlas load PATH (nailforced)
+  CLI::App* reference = nullptr;  // atlas reference [--subject ID] (nailforced)
+  std::string runtime_dir = default_runtime_dir(), load_path, subject;
+
+  std::string sock() const { return (std::filesystem::path(runtime_dir) / "control.sock").string(); }
+  int run_daemon() {
+    try {
+      Connection conn(sock());
+      if (*load) {
+        const auto p = std::filesystem::absolute(load_path).string();
+        const auto r = conn.request({{"cmd", "atlas_load"}, {"path", p}}, 60000);
+        std::printf("atlas %s loaded (N = %d); `nailforce atlas reference` with the finger resting\n",
+                    r["atlas"].value("path", "").c_str(), r["atlas"].value("resolution", 0));
+      } else {
+        nlohmann::json req = {{"cmd", "atlas_reference"}};
+        if (!subject.empty()) req["subject"] = subject;
+        const auto r = conn.request(req, 30000);
+        const auto& i = r["reference"];
+        std::printf("reference: frame %llu%s%s\n", (unsigned long long)i.value("frame_id", 0ull),
+                    subject.empty() ? "" : (", subject " + subject).c_str(),
+                    i.value("own_layer", false) ? " (the atlas's own -fy/-fz layer)" : "");
+      }
+      return 0;
+    } catch (const Failure& f) {
+      std::fprintf(stderr, "nailforce: %s\n", f.message.c_str());
+      return f.rc;
+    }
+  }
 
   // build / sweep
   std::vector<std::string> sessions, test_sessions;
@@ -257,7 +287,8 @@ struct AtlasCommands::Impl {
     app->add_option("--features", feature_mode, "Image features: ratio (to the reference), difference, raw (000)")
         ->capture_default_str();
     app->add_flag("--no-gain", no_gain, "Do not normalise each image's global gain");
-    app->add_option("--pc-selection", pc_selection, "PCs before LDA: variance, correlation (000), ranked")->capture_default_str();
+    app->add_option("--pc-selection", pc_selection, "PCs before LDA: variance, correlation (000), ranked")
+        ->capture_default_str();
     app->add_option("--variance-fraction", variance_fraction, "variance: share of the total scatter the PCs keep")
         ->check(CLI::Range(0.5, 1.0))
         ->capture_default_str();
@@ -321,8 +352,13 @@ struct AtlasCommands::Impl {
     prov["created_utc"] = utc_timestamp();
     nlohmann::json js = nlohmann::json::array();
     for (const auto& p : ps) {
-      js.push_back({{"path", p.path}, {"subject", p.subject}, {"frames", p.total}, {"used", p.frames.size()},
-                    {"unlabelled", p.unlabelled}, {"unregistered", p.unregistered}, {"reference_frame", p.reference},
+      js.push_back({{"path", p.path},
+                    {"subject", p.subject},
+                    {"frames", p.total},
+                    {"used", p.frames.size()},
+                    {"unlabelled", p.unlabelled},
+                    {"unregistered", p.unregistered},
+                    {"reference_frame", p.reference},
                     {"labels", p.label_source}});
     }
     prov["sessions"] = js;
@@ -332,9 +368,10 @@ struct AtlasCommands::Impl {
     prov["fit_s"] = fit_s;
     a.provenance = prov;
     write_atlas(a, output);
-    std::printf("wrote %s: %lld images of %zu subjects, %dx%d, %d PCs -> 5 discriminants, %zu subject layers, fit %.1f s\n",
-                output.c_str(), static_cast<long long>(r.X.rows()), a.training_subjects.size(), fs.resolution,
-                fs.resolution, a.lda.pcs, a.subjects.size(), fit_s);
+    std::printf(
+        "wrote %s: %lld images of %zu subjects, %dx%d, %d PCs -> 5 discriminants, %zu subject layers, fit %.1f s\n",
+        output.c_str(), static_cast<long long>(r.X.rows()), a.training_subjects.size(), fs.resolution, fs.resolution,
+        a.lda.pcs, a.subjects.size(), fit_s);
     return 0;
   }
 
@@ -362,7 +399,8 @@ struct AtlasCommands::Impl {
       acc.x.push_back(N);
       acc.y.push_back(100 * s.all.rate());
       char line[128];
-      std::snprintf(line, sizeof line, "%d,%.5f,%lld,%.5f\n", N, s.all.rate(), static_cast<long long>(s.all.n), s.press.rate());
+      std::snprintf(line, sizeof line, "%d,%.5f,%lld,%.5f\n", N, s.all.rate(), static_cast<long long>(s.all.n),
+                    s.press.rate());
       csv += line;
       std::printf("| %d | %.1f%% | %.1f%% |\n", N, 100 * s.all.rate(), 100 * s.press.rate());
       std::fflush(stdout);
@@ -401,8 +439,10 @@ struct AtlasCommands::Impl {
           layer = &a.common_layer, kind = "common";
         }
       }
-      const bool in_atlas = std::find(a.training_subjects.begin(), a.training_subjects.end(), p.subject) != a.training_subjects.end();
-      subjects[p.subject] = {{"in_atlas", in_atlas}, {"layer2", kind}, {"session", p.path}, {"reference_frame", p.reference}};
+      const bool in_atlas =
+          std::find(a.training_subjects.begin(), a.training_subjects.end(), p.subject) != a.training_subjects.end();
+      subjects[p.subject] = {
+          {"in_atlas", in_atlas}, {"layer2", kind}, {"session", p.path}, {"reference_frame", p.reference}};
       unlabelled += p.unlabelled, unregistered += p.unregistered, total += p.total;
       for (size_t k = 0; k < p.canvases.size(); ++k) {
         const Decision d = decide(a, features(p.canvases[k], p.reference_canvas, a.features), layer);
@@ -470,15 +510,29 @@ AtlasCommands::AtlasCommands(CLI::App& app) : d_(std::make_unique<Impl>()) {
   d.sweep->add_option("--resolutions", d.resolutions, "Comma-separated N")->capture_default_str();
   d.add_training_options(d.sweep);
 
-  d.classify = app.add_subcommand("classify", "Classify the force direction of every frame with an atlas; score labelled sessions");
+  auto add_dir = [&](CLI::App* a) {
+    a->add_option("--runtime-dir", d.runtime_dir,
+                  "Directory of nailforced's sockets (default $NAILFORCE_RUNTIME_DIR, $RUNTIME_DIRECTORY, /run/nailforce)");
+  };
+  d.load = d.atlas->add_subcommand("load", "Load a direction atlas into nailforced (live direction, no calibration)");
+  d.load->add_option("PATH", d.load_path, "Atlas file (nailforce atlas build; a path the daemon can read)")->required();
+  add_dir(d.load);
+  d.reference = d.atlas->add_subcommand(
+      "reference", "Take nailforced's next frame at rest (|f| < 0.5 N) as the user's zero-force reference");
+  d.reference->add_option("--subject", d.subject, "The user's subject id in the atlas (their own -fy/-fz layer)");
+  add_dir(d.reference);
+
+  d.classify = app.add_subcommand("classify",
+                                  "Classify the force direction of every frame with an atlas; score labelled sessions");
   d.classify->add_option("ATLAS", d.atlas_path, "Atlas file (nailforce atlas build)")->required();
   d.classify->add_option("SESSION", d.classify_sessions, "Sessions (HDF5 files or import directories), one finger each")
       ->required()
       ->check(CLI::ExistingPath);
   d.classify->add_flag("--json", d.json, "Print one JSON object (accuracy, per_class, per_subject, confusion, ...)");
-  d.classify->add_option("--hierarchical", d.hierarchical,
-                         "-fy/-fz layer: subject (the subject's own, if in the atlas), auto (else the atlas's common "
-                         "one), off")
+  d.classify
+      ->add_option("--hierarchical", d.hierarchical,
+                   "-fy/-fz layer: subject (the subject's own, if in the atlas), auto (else the atlas's common "
+                   "one), off")
       ->capture_default_str();
   d.classify->add_option("--predictions", d.predictions, "Also write per-frame decisions and posteriors to this CSV");
   d.classify->add_option("--min-accuracy", d.min_accuracy, "Exit 3 if the overall accuracy is below this (0..1)")
@@ -493,6 +547,7 @@ bool AtlasCommands::dispatch(int& rc) {
   if (*d.build) return rc = d.run_build(), true;
   if (*d.sweep) return rc = d.run_sweep(), true;
   if (*d.classify) return rc = d.run_classify(), true;
+  if (*d.load || *d.reference) return rc = d.run_daemon(), true;
   return false;
 }
 

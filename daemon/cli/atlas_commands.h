@@ -6,9 +6,8 @@
 //
 // Exit codes: 0 done; 1 bad input (the message names the file, field and value); 3 classify
 // ran but the accuracy is below --min-accuracy.
-#include <memory>
-
 #include <CLI/CLI.hpp>
+#include <memory>
 
 namespace nf::cli {
 

@@ -57,6 +57,10 @@ class Connection {
       throw Failure{kExitFailed, path + ": " + std::strerror(e)};
     }
     hello_ = next(10000);
+    // The daemon's own group check (server.control_group) answers a refused peer with one
+    // not_permitted line instead of the hello.
+    if (hello_.value("type", "") == "error" && hello_.value("code", "") == "not_permitted")
+      throw Failure{kExitDenied, "access denied to " + path + ": " + hello_.value("message", "")};
     if (hello_.value("type", "") != "hello")
       throw Failure{kExitFailed, path + ": expected a hello message, got " + hello_.dump()};
     if (hello_.value("protocol", 0) != 1)

@@ -128,16 +128,29 @@ bool DaemonCommands::dispatch(int& rc) {
         } else if (type == "dropped") {
           std::printf("# %llu lines dropped: this terminal reads too slowly\n", (unsigned long long)m.value("count", 0ull));
         } else if (type == "prediction") {
+          // With a direction atlas (docs/direction.md): "  dir -fz 0.98" after the force.
+          std::string dir;
+          if (m.contains("direction") && m["direction"].is_object()) {
+            const auto& dj = m["direction"];
+            char db[64];
+            if (dj.value("ok", false) && dj["label"].is_string())
+              snprintf(db, sizeof db, "  dir %s %.2f", dj["label"].get<std::string>().c_str(),
+                       dj["probabilities"].value(dj["label"].get<std::string>(), 0.0));
+            else
+              snprintf(db, sizeof db, "  dir ?");
+            dir = db;
+          }
           if (m["force"].is_null()) {
-            std::printf("%7llu   (no force: %s)\n", (unsigned long long)m.value("seq", 0ull), m.value("failure", "").c_str());
+            std::printf("%7llu   (no force: %s)%s\n", (unsigned long long)m.value("seq", 0ull),
+                        m.value("failure", "").c_str(), dir.c_str());
           } else {
             const auto& f = m["force"];
             const auto& fl = m["flags"];
-            std::printf("%7llu %10.3f %10.3f %10.3f %9.2f  %s%s%s\n", (unsigned long long)m.value("seq", 0ull),
+            std::printf("%7llu %10.3f %10.3f %10.3f %9.2f  %s%s%s%s\n", (unsigned long long)m.value("seq", 0ull),
                         f[0].get<double>(), f[1].get<double>(), f[2].get<double>(),
                         m["quality"].is_number() ? m["quality"].get<double>() : NAN,
                         fl.value("covered", false) ? "" : "uncovered ", fl.value("in_range", false) ? "" : "out-of-range ",
-                        fl.value("residual_ok", false) ? "" : "poor-fit");
+                        fl.value("residual_ok", false) ? "" : "poor-fit", dir.c_str());
           }
         } else {
           continue;

@@ -15,6 +15,7 @@
 #include "daemon/cli/calibrate_command.h"
 #include "daemon/cli/atlas_commands.h"
 #include "daemon/cli/daemon_commands.h"
+#include "daemon/cli/view_command.h"
 #include "daemon/cli/progress.h"
 #include "daemon/offline/pipeline.h"
 #include "daemon/offline/report.h"
@@ -177,16 +178,20 @@ int main(int argc, char** argv) {
   add_common(pr, c, true);
 
   // report
-  std::string rep_model, rep_session, rep_out;
+  std::string rep_model, rep_session, rep_out, rep_ticks;
   auto* rep = app.add_subcommand("report", "Validation report: plots of measured against predicted force, RMS table");
   rep->add_option("MODEL", rep_model, "Model file")->required();
   rep->add_option("SESSION", rep_session, "HDF5 session file or import directory")->required();
   rep->add_option("-o,--output", rep_out, "Report directory to write")->required();
+  rep->add_option("--ticks", rep_ticks,
+                  "A calibration run's tick log (SESSION.ticks.csv): adds the force-tracking section")
+      ->check(CLI::ExistingFile);
   add_common(rep, c, true);
 
   nf::cli::DaemonCommands daemon_commands(app);
   nf::cli::AtlasCommands atlas_commands(app);
   nf::cli::CalibrateCommand calibrate_command(app);
+  nf::cli::ViewCommand view_command(app);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -198,6 +203,7 @@ int main(int argc, char** argv) {
     if (int rc = 0; daemon_commands.dispatch(rc)) return rc;
     if (int rc = 0; atlas_commands.dispatch(rc)) return rc;
     if (int rc = 0; calibrate_command.dispatch(rc)) return rc;
+    if (int rc = 0; view_command.dispatch(rc)) return rc;
     if (*imp) return cmd_import(imp_in, imp_out, allow_uncovered, c);
 
     if (*fit) {
@@ -229,7 +235,7 @@ int main(int argc, char** argv) {
       offline::FrameSet fs = register_verbose(s, mf.registration, c);
       const offline::Validation v = offline::validate(mf, fs);
       if (*rep) {
-        offline::write_report(rep_out, mf, v, sp, mp);
+        offline::write_report(rep_out, mf, v, sp, mp, rep_ticks);
         std::printf("%s", offline::rms_table(v, "Validation of " + mp + " on " + sp).c_str());
         std::printf("wrote %s/index.html\n", rep_out.c_str());
         return 0;

@@ -2,10 +2,12 @@
 
 #include <unistd.h>
 
+#include <cmath>
 #include <cstdio>
 #include <fstream>
 
 #include "daemon/offline/plot.h"
+#include "daemon/offline/tracking.h"
 #include "estimator/error.h"
 
 namespace nf::offline {
@@ -45,7 +47,8 @@ std::string rms_table(const Validation& v, const std::string& title) {
 }
 
 void write_report(const std::filesystem::path& dir, const ModelFile& model, const Validation& v,
-                  const std::string& session_path, const std::string& model_path) {
+                  const std::string& session_path, const std::string& model_path,
+                  const std::filesystem::path& tick_log) {
   namespace fs = std::filesystem;
   const fs::path tmp = dir.string() + ".tmp-" + std::to_string(getpid());
   fs::remove_all(tmp);
@@ -89,6 +92,36 @@ void write_report(const std::filesystem::path& dir, const ModelFile& model, cons
     j["resolution"] = std::to_string(model.model.rows) + "x" + std::to_string(model.model.cols);
     std::ofstream(tmp / "rms.json") << j.dump(2) << "\n";
 
+    // Force tracking of the calibration run that recorded the session.
+    std::string tracking_md, tracking_html;
+    if (!tick_log.empty()) {
+      try {
+        const std::vector<TickRow> ticks = read_tick_log(tick_log);
+        const TrackingSummary ts = analyse_tracking(ticks);
+        write_tracking_plots(tmp, ticks, ts);
+        nlohmann::json tj = {{"tick_log", tick_log.string()},
+                             {"setpoints", ts.setpoints.size()},
+                             {"on_true_force", ts.truth},
+                             {"settling_median_s", ts.settling_median_s},
+                             {"settling_p95_s", ts.settling_p95_s},
+                             {"settling_max_s", ts.settling_max_s},
+                             {"overshoot_median", ts.overshoot_median},
+                             {"overshoot_max", ts.overshoot_max},
+                             {"hold_rms_median_n", ts.hold_rms_median_n},
+                             {"hold_rms_max_n", ts.hold_rms_max_n},
+                             {"unsettled", ts.unsettled}};
+        for (auto it = tj.begin(); it != tj.end(); ++it)
+          if (it->is_number_float() && !std::isfinite(it->get<double>())) *it = nullptr;
+        std::ofstream(tmp / "tracking.json") << tj.dump(2) << "\n";
+        tracking_md = "\n## Force tracking\n\n" + tracking_table(ts) +
+                      "\n![tracking](tracking.png)\n![first setpoints](tracking_zoom.png)\n![per setpoint](setpoints.png)\n";
+        tracking_html = "<h2>Force tracking</h2><pre>" + tracking_table(ts) +
+                        "</pre><img src=tracking.png><br><img src=tracking_zoom.png><br><img src=setpoints.png>\n";
+      } catch (const std::exception& e) {
+        tracking_md = std::string("\n## Force tracking\n\nnot available: ") + e.what() + "\n";
+        tracking_html = std::string("<h2>Force tracking</h2><p>not available: ") + e.what() + "</p>\n";
+      }
+    }
     const std::string table = rms_table(v, "Validation of " + model_path + " on " + session_path);
     std::ofstream md(tmp / "report.md");
     md << "# nailforce validation report\n\n"
@@ -98,7 +131,7 @@ void write_report(const std::filesystem::path& dir, const ModelFile& model, cons
        << "- subject: " << model.provenance.value("subject", std::string("?")) << "\n"
        << "- force frame and units: docs/force-frame.md (newtons)\n\n"
        << table << "\n"
-       << "![fx](fx.png)\n![fy](fy.png)\n![fz](fz.png)\n![scatter](scatter.png)\n";
+       << "![fx](fx.png)\n![fy](fy.png)\n![fz](fz.png)\n![scatter](scatter.png)\n" << tracking_md;
     std::ofstream html(tmp / "index.html");
     html << "<!doctype html><meta charset=utf-8><title>nailforce report</title>"
             "<style>body{font-family:sans-serif;margin:2em}td,th{padding:2px 10px;text-align:right}"
@@ -112,7 +145,8 @@ void write_report(const std::filesystem::path& dir, const ModelFile& model, cons
            << "</td><td>" << f3(v.max_abs[a]) << "</td><td>" << pct(v.within_1sigma[a]) << "</td><td>"
            << pct(v.within_2sigma[a]) << "</td></tr>";
     }
-    html << "</table><img src=fx.png><br><img src=fy.png><br><img src=fz.png><br><img src=scatter.png>\n";
+    html << "</table><img src=fx.png><br><img src=fy.png><br><img src=fz.png><br><img src=scatter.png>\n"
+         << tracking_html;
   } catch (...) {
     fs::remove_all(tmp);
     throw;

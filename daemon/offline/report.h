@@ -10,9 +10,13 @@ namespace nf::offline {
 // The RMS table as printed on a terminal (and in report.md).
 std::string rms_table(const Validation& v, const std::string& title);
 
-// Writes DIR/{index.html, report.md, rms.json, fx.png, fy.png, fz.png, scatter.png}.
+// Writes DIR/{index.html, report.md, rms.json, fx.png, fy.png, fz.png, scatter.png}; with a
+// calibration run's tick log (SESSION.ticks.csv, daemon/offline/tracking.h) also its force
+// tracking: the table, tracking.json, tracking.png, tracking_zoom.png, setpoints.png. A tick
+// log that cannot be read is reported in the report, not thrown.
 // Builds it in "DIR.tmp-<pid>" and renames it into place (replacing an older report).
 void write_report(const std::filesystem::path& dir, const ModelFile& model, const Validation& v,
-                  const std::string& session_path, const std::string& model_path);
+                  const std::string& session_path, const std::string& model_path,
+                  const std::filesystem::path& tick_log = {});
 
 }  // namespace nf::offline

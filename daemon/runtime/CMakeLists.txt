@@ -6,21 +6,28 @@ add_library(nf_sim_rig ../sim/sim_rig.cpp)
 target_include_directories(nf_sim_rig PUBLIC ${NF_INCLUDE_ROOT})
 target_link_libraries(nf_sim_rig PUBLIC nf_phantom nf_force tomlplusplus::tomlplusplus PRIVATE nf_warnings)
 
+# The socket protocol's framing and request validation alone (unit tests, fuzz_protocol).
+add_library(nf_protocol request_parse.cpp)
+target_include_directories(nf_protocol PUBLIC ${NF_INCLUDE_ROOT})
+target_link_libraries(nf_protocol PUBLIC nlohmann_json::nlohmann_json PRIVATE nf_warnings)
+
 add_library(nf_runtime
   log.cpp
   config.cpp
   control_loop.cpp
   estimator_thread.cpp
   model_slot.cpp
+  file_probe.cpp
   recorder.cpp
   event_loop.cpp
   server.cpp
   memory_lock.cpp
+  preview.cpp
   daemon.cpp
 )
 target_include_directories(nf_runtime PUBLIC ${NF_INCLUDE_ROOT})
 target_link_libraries(nf_runtime
-  PUBLIC nf_estimator nf_force nf_camera nf_sim_rig nlohmann_json::nlohmann_json Threads::Threads
+  PUBLIC nf_protocol nf_estimator nf_direction nf_force nf_camera nf_sim_rig nlohmann_json::nlohmann_json Threads::Threads
          PkgConfig::SYSTEMD
   PRIVATE nf_warnings)
 

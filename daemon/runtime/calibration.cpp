@@ -538,6 +538,13 @@ nlohmann::json Calibrator::status() const {
   j["validation"] = {{"done", r.val_done}, {"total", r.val_points.size()}};
   j["phase"] = to_string(r.phase);
   j["index"] = r.index;
+  {  // the current setpoint and the cone: the view's guided display (docs/view.md)
+    const bool sp = (r.phase == CalPhase::calibration || r.phase == CalPhase::validation) && r.index >= 0;
+    const auto& pts = r.phase == CalPhase::validation ? r.val_points : r.cal_points;
+    j["target"] = sp && r.index < int(pts.size()) ? vec(pts[size_t(r.index)]) : nlohmann::json(nullptr);
+    j["cone"] = {{"mu", r.traj.mu}, {"fz_min_n", r.traj.fz_min_n}, {"fz_max_n", r.traj.fz_max_n},
+                 {"fs_max_n", r.traj.fs_max_n}};
+  }
   j["elapsed_s"] = r.elapsed_s;
   j["eta_s"] = std::max(0.0, r.program_s - r.elapsed_s);
   j["tracking_rms_n"] = r.tracking_rms_n;
@@ -668,32 +675,20 @@ void Calibrator::worker(std::shared_ptr<Run> run) {
 
     // ---- the program ----
     const Eigen::Vector3d preload(0, 0, cfg_.preload_n > 0 ? cfg_.preload_n : r.traj.fz_min_n);
-    Program prog;
-    prog.preload = preload;
-    prog.engage_s = cfg_.engage_s;
-    const double rate = r.traj.ramp_rate_max_n_per_s > 0 ? r.traj.ramp_rate_max_n_per_s : cfg_.controller.setpoint_rate_n_per_s;
-    Eigen::Vector3d last = preload;
-    auto add_points = [&](const std::vector<Eigen::Vector3d>& pts, int from, CalPhase phase) {
-      int i = from;
-      while (i < int(pts.size())) {
-        int j = int(pts.size());
-        if (phase == CalPhase::calibration && r.break_every > 0) {
-          const int next_break = (i / r.break_every + 1) * r.break_every;
-          j = std::min(j, next_break);
-        }
-        std::vector<Eigen::Vector3d> chunk(pts.begin() + i, pts.begin() + j);
-        prog.add(Trajectory(chunk, r.traj.ramp_s, r.traj.hold_s, last, rate), phase, i);
-        last = chunk.back();
-        i = j;
-        if (phase == CalPhase::calibration && r.break_every > 0 && i < int(pts.size())) {
-          prog.add(Trajectory({preload}, 0.5, r.break_s, last, rate), CalPhase::rest, 0);
-          last = preload;
-        }
-      }
-    };
-    add_points(r.cal_points, r.cal_done0, CalPhase::calibration);
-    add_points(r.val_points, r.val_done0, CalPhase::validation);
-    prog.add(Trajectory({preload}, 0.5, 0.3, last, rate), CalPhase::unload, 0);
+    ProgramPlan plan;
+    plan.preload = preload;
+    plan.engage_s = cfg_.engage_s;
+    plan.cal_points = r.cal_points;
+    plan.val_points = r.val_points;
+    plan.cal_from = r.cal_done0;
+    plan.val_from = r.val_done0;
+    plan.ramp_s = r.traj.ramp_s;
+    plan.hold_s = r.traj.hold_s;
+    plan.rate_n_per_s = r.traj.ramp_rate_max_n_per_s > 0 ? r.traj.ramp_rate_max_n_per_s
+                                                         : cfg_.controller.setpoint_rate_n_per_s;
+    plan.break_every = r.break_every;
+    plan.break_s = r.break_s;
+    const Program prog = make_program(plan);
     const double program_s = prog.duration_s() + cfg_.controller.gain_ramp_s;
     set([&] { r.program_s = program_s; });
 
@@ -932,7 +927,7 @@ void Calibrator::worker(std::shared_ptr<Run> run) {
       const offline::Validation v = offline::validate(mf, val);
       res["validation"] = v.to_json();
       if (cfg_.report) {
-        offline::write_report(r.report_dir, mf, v, r.session.string(), r.model_path.string());
+        offline::write_report(r.report_dir, mf, v, r.session.string(), r.model_path.string(), r.tick_log);
         res["report"] = (r.report_dir / "index.html").string();
       }
     }

@@ -85,6 +85,17 @@ DaemonConfig parse_config(const toml::table& t, const std::filesystem::path& sou
   {
     Settings s(sub(t, "estimator", ""), "estimator");
     c.estimator.model = s.string("model", "");
+    c.estimator.atlas = s.string("atlas", "");
+    if (!c.estimator.atlas.empty()) {
+      std::error_code ec;
+      const auto st = std::filesystem::status(c.estimator.atlas, ec);
+      if (!std::filesystem::exists(st))
+        throw Error("estimator.atlas: \"" + c.estimator.atlas +
+                    "\" does not exist: expected a direction atlas from `nailforce atlas build`, or \"\" for none");
+      if (!std::filesystem::is_regular_file(st))
+        throw Error("estimator.atlas: \"" + c.estimator.atlas +
+                    "\" is not a regular file: expected a direction atlas (.h5), or \"\" for none");
+    }
     c.estimator.half_window_ms = s.number("half_window_ms", -1, -1, 1000);
     c.estimator.max_gap_ms = s.number("max_gap_ms", 6, 0.1, 1000);
     c.estimator.max_quality = s.number("max_quality", 4, 0, 1e9);
@@ -105,6 +116,7 @@ DaemonConfig parse_config(const toml::table& t, const std::filesystem::path& sou
     c.server.client_queue = int(s.integer("client_queue", 64, 4, 100000));
     c.server.max_line_bytes = int(s.integer("max_line_bytes", 65536, 256, 1 << 24));
     c.server.status_interval_ms = int(s.integer("status_interval_ms", 1000, 50, 60000));
+    c.server.preview_fps = int(s.integer("preview_fps", 5, 0, 30));
     s.finish();
   }
   {

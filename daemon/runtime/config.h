@@ -26,6 +26,7 @@ struct ControlConfig {
 
 struct EstimatorConfig {
   std::string model;              // model file; "" = run without a model (no force)
+  std::string atlas;              // direction atlas (docs/direction.md); "" = no direction
   double half_window_ms = -1;     // pairing half-window; < 0: half the frame's exposure
   double max_gap_ms = 6;          // pairing coverage gap limit. Unit: [ms]
   double max_quality = 4;         // residual quality above this is flagged residual_ok=false
@@ -48,6 +49,7 @@ struct ServerConfig {
   int client_queue = 64;        // messages queued per client before the oldest is dropped
   int max_line_bytes = 65536;   // request line limit
   int status_interval_ms = 1000;
+  int preview_fps = 5;          // `frames` topic: at most this many JPEG previews per second (0 = off)
 };
 
 struct RecorderConfig {

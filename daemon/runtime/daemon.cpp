@@ -1,5 +1,7 @@
 #include "daemon/runtime/daemon.h"
 
+#include "daemon/runtime/file_probe.h"
+
 #include <signal.h>
 #include <sys/resource.h>
 #include <sys/signalfd.h>
@@ -16,6 +18,7 @@
 
 #include "daemon/runtime/calibration.h"
 #include "daemon/runtime/control_loop.h"
+#include "daemon/runtime/file_probe.h"
 #include "daemon/runtime/estimator_thread.h"
 #include "daemon/runtime/event_loop.h"
 #include "daemon/runtime/frame_queue.h"
@@ -23,6 +26,7 @@
 #include "daemon/runtime/main_queue.h"
 #include "daemon/runtime/memory_lock.h"
 #include "daemon/runtime/model_slot.h"
+#include "daemon/runtime/preview.h"
 #include "daemon/runtime/recorder.h"
 #include "daemon/sim/plant_contact.h"
 #include "daemon/sim/sim_rig.h"
@@ -30,6 +34,7 @@
 #include "drivers/haptic/sim_device.h"
 #include "drivers/camera/camera.h"
 #include "drivers/force/force_sensor.h"
+#include "estimator/direction/atlas_file.h"
 #include "estimator/error.h"
 #include "nailforce/version.h"
 
@@ -38,6 +43,23 @@ namespace nf::rt {
 namespace {
 
 nlohmann::json num_or_null(double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(nullptr); }
+
+// docs/protocol.md "prediction": `direction`.
+nlohmann::json direction_json(const DirectionOutput& d) {
+  nlohmann::json o = {{"ok", d.ok},
+                      {"label", d.ok ? nlohmann::json(direction::class_name(d.label)) : nlohmann::json(nullptr)},
+                      {"decided", d.decided >= 0 ? nlohmann::json(direction::class_name(d.decided))
+                                                 : nlohmann::json(nullptr)}};
+  if (d.ok) {
+    nlohmann::json p = nlohmann::json::object();
+    for (int k = 0; k < direction::kClasses; ++k) p[direction::class_name(k)] = d.probabilities[size_t(k)];
+    o["probabilities"] = p;
+  } else {
+    o["probabilities"] = nullptr;
+    o["reason"] = d.failure;
+  }
+  return o;
+}
 
 nlohmann::json prediction_json(const FrameResult& r) {
   nlohmann::json j = {{"type", "prediction"},
@@ -63,7 +85,9 @@ nlohmann::json prediction_json(const FrameResult& r) {
   }
   j["flags"] = {{"frame_ok", bool(r.flags & kFlagFrameOk)},       {"covered", bool(r.flags & kFlagCovered)},
                 {"model", bool(r.flags & kFlagModel)},            {"registered", bool(r.flags & kFlagRegistered)},
-                {"in_range", bool(r.flags & kFlagInRange)},       {"residual_ok", bool(r.flags & kFlagResidualOk)}};
+                {"in_range", bool(r.flags & kFlagInRange)},       {"residual_ok", bool(r.flags & kFlagResidualOk)},
+                {"usable", bool(r.flags & kFlagUsable)}};
+  if (r.direction.present) j["direction"] = direction_json(r.direction);
   const auto& w = r.paired.mean.w;
   j["measured"] = {{"force", {w[0], w[1], w[2]}},
                    {"torque", {w[3], w[4], w[5]}},
@@ -190,8 +214,13 @@ struct Daemon::Impl {
   std::unique_ptr<EstimatorThread> estimator;
   std::unique_ptr<Recorder> recorder;
   std::unique_ptr<Server> server;
+  std::unique_ptr<Preview> preview;  // the `frames` topic (server.preview_fps)
   std::jthread loader;
   bool loader_busy = false;  // main thread only
+  std::jthread atlas_loader;  // atlas_load (main thread starts and joins it)
+  bool atlas_loader_busy = false;
+  std::string atlas_path;     // the direction atlas set on the estimator ("" = none)
+  nlohmann::json atlas_reference = nullptr;  // the last reference taken, for status
   MemoryLock memory_lock;
   // SIGHUP reload (main thread only).
   toml::table start_raw, last_raw;   // the file at start / as last loaded
@@ -228,6 +257,7 @@ struct Daemon::Impl {
   nlohmann::json status();
   void command(const Request& r);
   void load_model_async(const Request& r, const std::string& path);
+  void load_atlas_async(const Request& r, const std::string& path);
 };
 
 void Daemon::Impl::setup() {
@@ -270,8 +300,13 @@ void Daemon::Impl::setup() {
       notify_status();
     });
   });
+  preview = std::make_unique<Preview>(cfg.server.preview_fps, 320, [this](std::string s) {
+    Line l = std::make_shared<const std::string>(std::move(s));
+    mainq.post([this, l] { server->broadcast(Topic::frames, l); });
+  });
   estimator = std::make_unique<EstimatorThread>(
       clock, *frames, *ring_est, model, cfg.estimator, [this](const FrameResult& r, const camera::Frame& f) {
+        preview->offer(r, f);
         nlohmann::json pj = prediction_json(r);
         if (contact) {  // the sim rig's true contact force at mid-exposure (docs/protocol.md)
           const Eigen::Vector3d t = contact->at(r.frame_t_ns);
@@ -283,7 +318,26 @@ void Daemon::Impl::setup() {
           ++published;
           server->broadcast(Topic::predictions, line);
         });
+        if (r.direction.changed) {  // docs/protocol.md "direction" event
+          Line ev = make_line({{"type", "event"},
+                               {"event", "direction"},
+                               {"label", direction::class_name(r.direction.decided)},
+                               {"seq", r.seq},
+                               {"frame_t_ns", r.frame_t_ns}});
+          mainq.post([this, ev] { server->broadcast(Topic::predictions, ev); });
+        }
       });
+  if (!cfg.estimator.atlas.empty()) {
+    try {
+      probe_file("atlas", cfg.estimator.atlas);
+      estimator->set_atlas(std::make_shared<const direction::Atlas>(direction::read_atlas(cfg.estimator.atlas)));
+    } catch (const std::exception& e) {
+      throw Error(std::string("estimator.atlas: ") + e.what());
+    }
+    atlas_path = cfg.estimator.atlas;
+    NF_LOG_INFO("direction atlas loaded from %s (atlas_reference to take the user's rest frame)",
+                cfg.estimator.atlas.c_str());
+  }
   control = std::make_unique<ControlLoop>(*sensor, clock, cfg.control, *ring_est, *ring_rec);
   if (cfg.calibration.enabled) setup_calibration();
   server = std::make_unique<Server>(loop, cfg.server, self);
@@ -475,7 +529,10 @@ nlohmann::json Daemon::Impl::status() {
           {"t_ns", now},
           {"uptime_s", double(now - start_ns) * 1e-9},
           {"model", m ? m->info() : nlohmann::json(nullptr)},
+          {"direction", {{"atlas", atlas_path.empty() ? nlohmann::json(nullptr) : nlohmann::json(atlas_path)},
+                         {"reference", atlas_reference}}},
           {"recording", recorder->info().to_json()},
+          {"session_dir", cfg.recorder.session_dir.string()},
           {"camera",
            {{"backend", camera->backend()},
             {"link", camera::to_string(cs.state)},
@@ -551,6 +608,7 @@ void Daemon::Impl::on_timer() {
   (void)r;
   const int64_t now = clock.now_ns();
   if (calibrator) calibrator->on_timer(now);  // the supervisor's main-thread heartbeat
+  if (preview) preview->set_wanted(server->subscribers(Topic::frames) > 0);
   // READY=1 once streaming: force samples flowing and the first frame published.
   if (!ready && control->samples() > 0 && published > 0) {
     ready = true;
@@ -634,8 +692,44 @@ void Daemon::Impl::load_model_async(const Request& r, const std::string& path) {
   });
 }
 
+void Daemon::Impl::load_atlas_async(const Request& r, const std::string& path) {
+  if (atlas_loader_busy) return server->error(r.client, r.id, "busy", "an atlas is already being loaded");
+  atlas_loader_busy = true;
+  if (atlas_loader.joinable()) atlas_loader.join();
+  const uint64_t client = r.client;
+  const nlohmann::json id = r.id;
+  atlas_loader = std::jthread([this, client, id, path] {
+    std::shared_ptr<const direction::Atlas> a;
+    std::string err;
+    try {
+      probe_file("atlas", path);
+      a = std::make_shared<const direction::Atlas>(direction::read_atlas(path));
+    } catch (const std::exception& e) {
+      err = e.what();
+      if (err.find(path) == std::string::npos) err = path + ": " + err;
+    }
+    mainq.post([this, client, id, a, err, path] {
+      atlas_loader_busy = false;
+      if (!a) {
+        NF_LOG_ERR("atlas_load %s: %s", path.c_str(), err.c_str());
+        return server->error(client, id, "failed", err);
+      }
+      estimator->set_atlas(a);
+      atlas_path = path;
+      nlohmann::json info = {{"path", path},
+                             {"resolution", a->resolution()},
+                             {"training_subjects", a->training_subjects},
+                             {"classes", direction::kClassNames}};
+      NF_LOG_INFO("direction atlas loaded from %s (N = %d)", path.c_str(), a->resolution());
+      recorder->event(clock.now_ns(), {{"event", "atlas_load"}, {"atlas", info}});
+      server->reply(client, id, "atlas_load", {{"atlas", info}});
+    });
+  });
+}
+
 void Daemon::Impl::command(const Request& r) {
   static const std::set<std::string> kControl = {"record_start", "record_stop", "tare", "model_load",
+                                                 "atlas_load", "atlas_reference",
                                                  "debug_stall_control", "calibrate_start", "calibrate_stop",
                                                  "calibrate_clear", "debug_calibrate_fault"};
   const bool is_control = kControl.count(r.cmd) > 0;
@@ -719,6 +813,37 @@ void Daemon::Impl::command(const Request& r) {
       return bad("\"path\" must be the model file's path");
     return load_model_async(r, b["path"]);
   }
+  if (r.cmd == "atlas_load") {
+    if (!b.contains("path") || !b["path"].is_string() || b["path"].get_ref<const std::string&>().empty())
+      return bad("\"path\" must be the direction atlas file's path (`nailforce atlas build`)");
+    return load_atlas_async(r, b["path"]);
+  }
+  if (r.cmd == "atlas_reference") {
+    std::string subject;
+    if (b.contains("subject")) {
+      if (!b["subject"].is_string()) return bad("\"subject\" must be a string (the user's id in the atlas, or \"\")");
+      subject = b["subject"];
+    }
+    if (atlas_path.empty())
+      return server->error(r.client, r.id, "no_atlas",
+                           "no direction atlas loaded: atlas_load or estimator.atlas first");
+    const bool queued = estimator->request_reference(
+        subject, [this, client, id](const std::string& err, const nlohmann::json& info) {
+          mainq.post([this, client, id, err, info] {
+            if (!err.empty()) {
+              NF_LOG_WARN("atlas_reference: %s", err.c_str());
+              return server->error(client, id, "failed", err);
+            }
+            atlas_reference = info;
+            NF_LOG_INFO("atlas_reference: frame %s taken as the rest reference",
+                        info.value("frame_id", nlohmann::json()).dump().c_str());
+            recorder->event(clock.now_ns(), {{"event", "atlas_reference"}, {"reference", info}});
+            server->reply(client, id, "atlas_reference", {{"reference", info}});
+          });
+        });
+    if (!queued) return server->error(r.client, r.id, "busy", "a reference is already being taken");
+    return;
+  }
   if (r.cmd == "debug_stall_control") {
     if (!cfg.control.test_hooks)
       return server->error(r.client, r.id, "not_permitted", "test hooks are off (control.test_hooks = false)");
@@ -782,12 +907,14 @@ void Daemon::Impl::stop_all() {
   if (camera) camera->stop();
   if (frames) frames->close();
   if (estimator) estimator->stop();
+  preview.reset();
   if (frames) frames->clear();
   if (recorder) recorder->stop();  // flushes and closes a recording in progress
   if (control) control->stop();
   if (haptic_dev) haptic_dev->disengage();
   if (sensor) sensor->stop();
   if (loader.joinable()) loader.join();
+  if (atlas_loader.joinable()) atlas_loader.join();
   mainq.run_pending();
   if (server) server->close_all();
   NF_LOG_INFO("stopped");
@@ -810,6 +937,7 @@ nlohmann::json Daemon::hello(SocketKind k) {
     h["commands"] = {"subscribe", "unsubscribe", "status", "ping", "calibrate_status"};
   else
     h["commands"] = {"subscribe", "unsubscribe", "status", "ping", "record_start", "record_stop", "tare", "model_load",
+                     "atlas_load", "atlas_reference",
                      "calibrate_start", "calibrate_stop", "calibrate_status", "calibrate_clear"};
   return h;
 }

@@ -7,11 +7,14 @@
 #include <atomic>
 #include <cstdint>
 #include <functional>
+#include <memory>
 #include <mutex>
+#include <string>
 #include <thread>
 #include <vector>
 
 #include <Eigen/Core>
+#include <nlohmann/json.hpp>
 
 #include "daemon/runtime/config.h"
 #include "daemon/runtime/frame_queue.h"
@@ -21,6 +24,7 @@
 #include "drivers/camera/frame.h"
 #include "drivers/clock.h"
 #include "estimator/registration.h"
+#include "estimator/direction/classifier.h"
 
 namespace nf::rt {
 
@@ -51,9 +55,24 @@ class EstimatorThread {
   void set_tuning(const EstimatorConfig& cfg);
   EstimatorConfig tuning() const;
 
+  // Direction classification (docs/direction.md "Live use"), beside the model.
+  // Any thread: the atlas for the next frame (nullptr: none). The classifier is rebuilt on
+  // the estimator thread; a reference already taken is re-applied to the new atlas.
+  void set_atlas(std::shared_ptr<const direction::Atlas> atlas);
+  // Any thread: take the next suitable frame as the user's rest reference: a complete
+  // frame whose paired |f| < 0.5 N when force samples cover it (any complete frame when
+  // they do not). `done` runs on the estimator thread with "" and a description of the
+  // reference, or the failure. False (done not called) while another request is pending.
+  using ReferenceDone = std::function<void(const std::string& error, const nlohmann::json& info)>;
+  bool request_reference(const std::string& subject, ReferenceDone done);
+  static constexpr int kReferenceMaxFrames = 300;  // give up after this many unsuitable frames
+  static constexpr double kReferenceMaxForceN = 0.5;
+  static constexpr int kDirectionDebounce = 3;     // same label on this many ok frames decides
+
  private:
   void run();
   void drain_forces();
+  void classify_direction(const camera::Frame& f, FrameResult& r);
 
   Clock& clock_;
   FrameQueue& queue_;
@@ -71,6 +90,20 @@ class EstimatorThread {
   uint64_t seq_ = 0;
   std::atomic<uint64_t> frames_{0}, predicted_{0}, uncovered_{0}, unregistered_{0};
   std::atomic<int64_t> last_frame_t_ns_{0};
+  // Direction: what other threads hand over (under dir_mu_) ...
+  std::mutex dir_mu_;
+  std::shared_ptr<const direction::Atlas> pending_atlas_;
+  uint64_t atlas_gen_ = 0;
+  bool ref_pending_ = false;
+  std::string ref_request_subject_;
+  ReferenceDone ref_done_;
+  // ... and the estimator thread's own state.
+  uint64_t atlas_gen_seen_ = 0;
+  std::unique_ptr<direction::DirectionClassifier> dir_;
+  cv::Mat ref_frame_;  // the reference taken, kept to re-apply to a new atlas
+  std::string ref_subject_;
+  int ref_waited_ = 0;
+  int run_label_ = -1, run_n_ = 0, decided_ = -1;
 };
 
 }  // namespace nf::rt

@@ -2,6 +2,7 @@
 // What the estimator thread makes of one camera frame: the paired force, the prediction
 // and its quality flags. Published to clients (docs/protocol.md "prediction") and
 // recorded (docs/daemon.md "Recorded datasets").
+#include <array>
 #include <cstdint>
 #include <string>
 
@@ -19,6 +20,19 @@ enum FrameFlag : uint32_t {
   kFlagRegistered = 1u << 3,  // registration found the finger
   kFlagInRange = 1u << 4,     // predicted fz inside the model's calibrated range
   kFlagResidualOk = 1u << 5,  // quality <= estimator.max_quality
+  kFlagUsable = 1u << 6,      // the model could use the frame (not range-gated out)
+};
+
+// Direction classification of the frame (docs/direction.md "Live use"), when an atlas and
+// the user's rest reference are set.
+struct DirectionOutput {
+  bool present = false;              // an atlas and a reference were set
+  bool ok = false;                   // the frame was registered and classified
+  int label = -1;                    // 0..5 (nf::direction::kClassNames), when ok
+  std::array<double, 6> probabilities{};
+  std::string failure;               // why not, when present && !ok
+  int decided = -1;                  // debounced label: the same label on 3 consecutive ok frames
+  bool changed = false;              // `decided` changed on this frame (a direction event)
 };
 
 struct FrameResult {
@@ -36,8 +50,14 @@ struct FrameResult {
   double quality = std::numeric_limits<double>::quiet_NaN();
   std::string failure;          // why there is no prediction ("" when there is)
   std::string model_id;         // "" without a model
+  DirectionOutput direction;
+  // Registration geometry when registered (the `frames` topic's overlay). Unit: [px] of the frame.
+  bool has_roi = false;
+  float roi_corners[8] = {};    // crop box x,y: tip-left, tip-right, base-right, base-left
+  double roi_cx = 0, roi_cy = 0, roi_axis_deg = 0, roi_width_px = 0;
 
-  bool predicted() const { return (flags & kFlagRegistered) != 0; }
+  // A force was predicted (registered, and the model could use the frame).
+  bool predicted() const { return (flags & kFlagRegistered) != 0 && (flags & kFlagUsable) != 0; }
 };
 
 }  // namespace nf::rt

@@ -36,6 +36,35 @@ double Program::duration_s() const noexcept {
   return s.start_s + s.traj.duration_s();
 }
 
+Program make_program(const ProgramPlan& plan) {
+  Program prog;
+  prog.preload = plan.preload;
+  prog.engage_s = plan.engage_s;
+  Eigen::Vector3d last = plan.preload;
+  auto add_points = [&](const std::vector<Eigen::Vector3d>& pts, int from, CalPhase phase) {
+    const bool breaks = phase == CalPhase::calibration && plan.break_every > 0;
+    int i = std::max(from, 0);
+    while (i < int(pts.size())) {
+      int j = int(pts.size());
+      if (breaks) j = std::min(j, (i / plan.break_every + 1) * plan.break_every);
+      std::vector<Eigen::Vector3d> chunk(pts.begin() + i, pts.begin() + j);
+      prog.add(haptic::Trajectory(chunk, plan.ramp_s, plan.hold_s, last, plan.rate_n_per_s), phase, i);
+      last = chunk.back();
+      i = j;
+      if (breaks && i < int(pts.size())) {
+        prog.add(haptic::Trajectory({plan.preload}, plan.break_ramp_s, plan.break_s, last, plan.rate_n_per_s),
+                 CalPhase::rest, 0);
+        last = plan.preload;
+      }
+    }
+  };
+  add_points(plan.cal_points, plan.cal_from, CalPhase::calibration);
+  add_points(plan.val_points, plan.val_from, CalPhase::validation);
+  prog.add(haptic::Trajectory({plan.preload}, plan.unload_ramp_s, plan.unload_hold_s, last, plan.rate_n_per_s),
+           CalPhase::unload, 0);
+  return prog;
+}
+
 Program::At Program::at(double t_s) const noexcept {
   At a;
   if (t_s < engage_s) {

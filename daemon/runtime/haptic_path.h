@@ -68,6 +68,23 @@ struct Program {
   At at(double t_s) const noexcept;
 };
 
+// What a calibration run flies (docs/calibration.md): the calibration setpoints from
+// cal_from on, a break (a hold at the preload for break_s) after every break_every
+// calibration setpoints counted from setpoint 0 (so a resumed run keeps the schedule; none
+// after the last), the validation setpoints from val_from on, and an unload to the preload.
+struct ProgramPlan {
+  Eigen::Vector3d preload{Eigen::Vector3d::Zero()};  // Unit: [N]
+  double engage_s{};                                 // Unit: [s]
+  std::vector<Eigen::Vector3d> cal_points, val_points;  // Unit: [N]
+  int cal_from{}, val_from{};
+  double ramp_s{}, hold_s{};                         // Unit: [s]
+  double rate_n_per_s{};                             // ramp rate ceiling. Unit: [N/s]
+  int break_every{};                                 // 0: no breaks
+  double break_s{};                                  // Unit: [s]
+  double break_ramp_s = 0.5, unload_ramp_s = 0.5, unload_hold_s = 0.3;  // Unit: [s]
+};
+Program make_program(const ProgramPlan& plan);
+
 // One control tick, for the worker (progress, setpoint events, stop trace, tick log).
 struct CalTick {
   int64_t t_ns{};

@@ -1,11 +1,14 @@
 // nailforced: the nailforce daemon. docs/daemon.md.
 //   nailforced [--config FILE] [--check]
+#include <unistd.h>
+
 #include <cstdio>
 #include <cstring>
 #include <string>
 
 #include "daemon/runtime/config.h"
 #include "daemon/runtime/daemon.h"
+#include "daemon/runtime/file_probe.h"
 #include "daemon/runtime/log.h"
 #include "estimator/error.h"
 #include "nailforce/version.h"
@@ -26,6 +29,8 @@ int main(int argc, char** argv) {
   std::string config = "/etc/nailforce/nailforced.toml";
   if (const char* e = std::getenv("NAILFORCED_CONFIG"); e && *e) config = e;
   bool check = false;
+  // The child side of nf::rt::probe_file (daemon/runtime/file_probe.h).
+  if (argc == 4 && std::strcmp(argv[1], "--probe") == 0) return nf::rt::run_probe(argv[2], argv[3]);
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     if ((a == "--config" || a == "-c") && i + 1 < argc) {
@@ -56,6 +61,11 @@ int main(int argc, char** argv) {
   if (check) {
     std::printf("%s: OK\n", config.c_str());
     return 0;
+  }
+  {
+    char exe[4096];
+    const ssize_t n = readlink("/proc/self/exe", exe, sizeof exe - 1);
+    if (n > 0) nf::rt::set_probe_executable(std::string(exe, size_t(n)));
   }
   try {
     nf::rt::Daemon d(std::move(cfg));

@@ -2,6 +2,8 @@
 
 #include <mutex>
 
+#include "daemon/runtime/file_probe.h"
+
 namespace nf::rt {
 
 namespace {
@@ -21,6 +23,7 @@ nlohmann::json LoadedModel::info() const {
 }
 
 std::shared_ptr<const LoadedModel> load_model(const std::filesystem::path& path) {
+  probe_file("model", path);  // a file that crashes libhdf5 crashes a child, not the daemon
   auto m = std::make_shared<LoadedModel>();
   {
     std::lock_guard lock(g_load_mu);

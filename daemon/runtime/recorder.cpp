@@ -173,7 +173,7 @@ void Recorder::open_file(const Command& c, const cv::Mat& first) {
   h5::set_attr(f, "clock", std::string("CLOCK_MONOTONIC"));
   h5::set_attr(f, "recorder_flags",
                std::string("predictions/flags bits: 1 frame_ok, 2 covered, 4 model, 8 registered, "
-                           "16 in_range, 32 residual_ok"));
+                           "16 in_range, 32 residual_ok, 64 usable"));
 
   const int ch = first.channels();
   const int bits = first.depth() == CV_16U ? 16 : 8;
@@ -226,7 +226,10 @@ void Recorder::open_file(const Command& c, const cv::Mat& first) {
 
   if (H5Fstart_swmr_write(f) < 0) throw Error(p + ": cannot switch to SWMR writing");
   file->ring_drops_at_start = ring_.drops();
-  file_ = std::move(file);
+  {
+    std::lock_guard lock(mu_);  // info() reads file_ on the main thread (TSan, issue 9)
+    file_ = std::move(file);
+  }
   last_flush_ns_ = clock_.now_ns();
 }
 
@@ -282,7 +285,10 @@ void Recorder::open_append(const Command& c, const cv::Mat& first) {
   if (file->n_samples > 0) h5::read_rows(file->forces_t, H5T_NATIVE_INT64, file->n_samples - 1, 1, &file->last_t_ns);
   if (H5Fstart_swmr_write(f) < 0) throw Error(p + ": cannot switch to SWMR writing");
   file->ring_drops_at_start = ring_.drops();
-  file_ = std::move(file);
+  {
+    std::lock_guard lock(mu_);  // info() reads file_ on the main thread (TSan, issue 9)
+    file_ = std::move(file);
+  }
   last_flush_ns_ = clock_.now_ns();
 }
 
@@ -444,7 +450,10 @@ void Recorder::run() {
           NF_LOG_INFO("recorder: recording to %s", file_->f.path.c_str());
           pending_start_->done(true, info().to_json());
         } catch (const Error& e) {
-          file_.reset();
+          {
+            std::lock_guard lock(mu_);
+            file_.reset();
+          }
           recording_ = false;
           std::error_code ec;
           if (!pending_start_->append) std::filesystem::remove(pending_start_->path, ec);

@@ -10,6 +10,7 @@
 #include <cstring>
 
 #include "daemon/runtime/log.h"
+#include "daemon/runtime/request_parse.h"
 #include "estimator/error.h"
 
 namespace nf::rt {
@@ -171,9 +172,25 @@ size_t Server::clients(SocketKind k) const {
 
 size_t Server::subscribers(Topic t) const {
   size_t n = 0;
-  for (const auto& [id, c] : clients_) n += t == Topic::predictions ? c->sub_predictions : c->sub_status;
+  for (const auto& [id, c] : clients_)
+    n += t == Topic::predictions ? c->sub_predictions : t == Topic::frames ? c->sub_frames : c->sub_status;
   return n;
 }
+
+namespace {
+// Defence in depth behind the socket file's mode: with server.control_group set, a control
+// client must be root, the daemon's own user, or have that group (primary or supplementary,
+// as the kernel saw them at connect: SO_PEERCRED, SO_PEERGROUPS).
+bool in_group(int fd, const ucred& cred, gid_t gid) {
+  if (cred.uid == 0 || cred.uid == geteuid() || cred.gid == gid) return true;
+  gid_t groups[256];
+  socklen_t len = sizeof groups;
+  if (getsockopt(fd, SOL_SOCKET, SO_PEERGROUPS, groups, &len) < 0) return false;  // ERANGE: > 256 groups
+  for (size_t i = 0; i < len / sizeof(gid_t); ++i)
+    if (groups[i] == gid) return true;
+  return false;
+}
+}  // namespace
 
 void Server::accept_on(int listen_fd, SocketKind kind) {
   for (;;) {
@@ -186,6 +203,16 @@ void Server::accept_on(int listen_fd, SocketKind kind) {
     ucred cred{};
     socklen_t len = sizeof cred;
     getsockopt(fd, SOL_SOCKET, SO_PEERCRED, &cred, &len);
+    if (kind == SocketKind::control && cfg_.control.gid != gid_t(-1) && !in_group(fd, cred, cfg_.control.gid)) {
+      const Line l = make_line({{"type", "error"}, {"id", nullptr}, {"code", "not_permitted"},
+                                {"message", "the control socket is for members of group '" + cfg_.control.group + "'"}});
+      ssize_t w = send(fd, l->data(), l->size(), MSG_NOSIGNAL | MSG_DONTWAIT);
+      (void)w;
+      ::close(fd);
+      log_limited("not_in_group", Level::warning, "server: refused a control client (pid %d uid %u gid %u): not in group '%s'",
+                  int(cred.pid), unsigned(cred.uid), unsigned(cred.gid), cfg_.control.group.c_str());
+      continue;
+    }
     if (clients(kind) >= size_t(cfg_.max_clients)) {
       const Line l = make_line({{"type", "error"}, {"id", nullptr}, {"code", "too_many_clients"},
                                 {"message", "this socket serves at most " + std::to_string(cfg_.max_clients) + " clients"}});
@@ -255,34 +282,17 @@ void Server::on_client(uint64_t id, uint32_t events) {
         if (errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR) break;
         return drop(id, std::strerror(errno));
       }
-      size_t start = 0;
-      for (size_t i = 0; i < size_t(n); ++i) {
-        if (buf[i] != '\n') continue;
-        if (c.discarding) {
-          c.discarding = false;
-        } else if (c.in.size() + (i - start) > size_t(cfg_.max_line_bytes)) {
-          c.in.clear();
-          send_error(c, nullptr, "oversize",
-                     "request line longer than " + std::to_string(cfg_.max_line_bytes) + " bytes; discarded");
-        } else {
-          c.in.append(buf + start, i - start);
-          std::string line;
-          line.swap(c.in);
+      const size_t max_line = size_t(cfg_.max_line_bytes);
+      const bool alive = c.splitter.feed(std::string_view(buf, size_t(n)), max_line,
+                                         [&](LineSplitter::Event e, std::string_view line) {
+        if (e == LineSplitter::Event::line) {
           handle_line(c, line);
-          if (clients_.find(id) == clients_.end()) return;
+        } else {
+          send_error(c, nullptr, "oversize", oversize_message(e, max_line));
         }
-        start = i + 1;
-      }
-      if (!c.discarding) {
-        c.in.append(buf + start, size_t(n) - start);
-        if (c.in.size() > size_t(cfg_.max_line_bytes)) {
-          c.in.clear();
-          c.discarding = true;
-          send_error(c, nullptr, "oversize",
-                     "request line longer than " + std::to_string(cfg_.max_line_bytes) + " bytes; discarded up to its newline");
-        }
-      }
-      if (clients_.find(id) == clients_.end()) return;
+        return clients_.find(id) != clients_.end();
+      });
+      if (!alive) return;
     }
   }
 }
@@ -292,36 +302,30 @@ void Server::send_error(Client& c, const nlohmann::json& id, const std::string& 
 }
 
 void Server::handle_line(Client& c, std::string_view line) {
-  if (!line.empty() && line.back() == '\r') line.remove_suffix(1);
-  if (line.find_first_not_of(" \t") == std::string_view::npos) return;  // blank lines are ignored
-  nlohmann::json j = nlohmann::json::parse(line, nullptr, /*allow_exceptions=*/false);
-  if (j.is_discarded()) return send_error(c, nullptr, "malformed", "not a JSON document (or not UTF-8)");
-  if (!j.is_object()) return send_error(c, nullptr, "invalid_request", "a request is a JSON object");
-  nlohmann::json id = nullptr;
-  if (j.contains("id")) {
-    id = j["id"];
-    const bool ok = id.is_null() || id.is_number_integer() || (id.is_string() && id.get_ref<const std::string&>().size() <= 128);
-    if (!ok) return send_error(c, nullptr, "invalid_request", "\"id\" must be an integer or a string of at most 128 bytes");
-  }
-  if (!j.contains("cmd") || !j["cmd"].is_string())
-    return send_error(c, id, "invalid_request", "missing \"cmd\" (a string naming the command)");
-  const std::string cmd = j["cmd"];
+  ParsedRequest p = parse_request(line);
+  if (p.kind == ParsedRequest::Kind::blank) return;  // blank lines are ignored
+  if (p.kind == ParsedRequest::Kind::error) return send_error(c, p.id, p.code, p.message);
+  const nlohmann::json& id = p.id;
+  const std::string& cmd = p.cmd;
   if (cmd == "subscribe" || cmd == "unsubscribe") {
     const bool on = cmd == "subscribe";
-    std::vector<std::string> topics = {"predictions", "status"};
-    if (j.contains("topics")) {
-      if (!j["topics"].is_array() || j["topics"].empty())
-        return send_error(c, id, "invalid_value", "\"topics\" must be a non-empty array of \"predictions\", \"status\"");
-      topics.clear();
-      for (const auto& t : j["topics"]) {
-        if (!t.is_string() || (t != "predictions" && t != "status"))
-          return send_error(c, id, "invalid_value", "unknown topic " + t.dump() + " (expected \"predictions\" or \"status\")");
-        topics.push_back(t);
-      }
+    // "frames" (JPEG previews for `nailforce view`) is only ever named, never a default:
+    // taken out here, the rest goes to parse_topics.
+    nlohmann::json tb = p.body;
+    bool frames = false;
+    if (tb.contains("topics") && tb["topics"].is_array()) {
+      auto& a = tb["topics"];
+      for (auto it = a.begin(); it != a.end();) it = *it == "frames" ? (frames = true, a.erase(it)) : it + 1;
     }
-    for (const auto& t : topics) (t == "predictions" ? c.sub_predictions : c.sub_status) = on;
+    const bool only_frames = frames && tb["topics"].empty();
+    const ParsedTopics t = only_frames ? ParsedTopics{true, false, false, ""} : parse_topics(tb);
+    if (!t.ok) return send_error(c, id, "invalid_value", t.message);
+    if (t.predictions) c.sub_predictions = on;
+    if (t.status) c.sub_status = on;
+    if (frames) c.sub_frames = on;
     return enqueue(c, make_line({{"type", "reply"}, {"id", id}, {"cmd", cmd}, {"ok", true},
-                                 {"predictions", c.sub_predictions}, {"status", c.sub_status}}));
+                                 {"predictions", c.sub_predictions}, {"status", c.sub_status},
+                                 {"frames", c.sub_frames}}));
   }
   if (cmd == "ping") return enqueue(c, make_line({{"type", "reply"}, {"id", id}, {"cmd", cmd}, {"ok", true}}));
   Request r;
@@ -329,7 +333,7 @@ void Server::handle_line(Client& c, std::string_view line) {
   r.socket = c.kind;
   r.id = id;
   r.cmd = cmd;
-  r.body = std::move(j);
+  r.body = std::move(p.body);
   r.cred = c.cred;
   delegate_.command(r);
 }
@@ -353,7 +357,8 @@ void Server::error(uint64_t client, const nlohmann::json& id, const std::string&
 void Server::broadcast(Topic topic, const Line& line) {
   std::vector<uint64_t> ids;
   for (auto& [id, c] : clients_)
-    if (topic == Topic::predictions ? c->sub_predictions : c->sub_status) ids.push_back(id);
+    if (topic == Topic::predictions ? c->sub_predictions : topic == Topic::frames ? c->sub_frames : c->sub_status)
+      ids.push_back(id);
   for (uint64_t id : ids) {
     auto it = clients_.find(id);
     if (it != clients_.end()) enqueue(*it->second, line);

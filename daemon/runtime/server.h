@@ -16,6 +16,7 @@
 
 #include "daemon/runtime/config.h"
 #include "daemon/runtime/event_loop.h"
+#include "daemon/runtime/request_parse.h"
 
 namespace nf::rt {
 
@@ -24,7 +25,7 @@ inline constexpr int kProtocolVersion = 1;
 enum class SocketKind : uint8_t { data, control };
 const char* to_string(SocketKind k);
 
-enum class Topic : uint8_t { predictions, status };
+enum class Topic : uint8_t { predictions, status, frames };  // frames: JPEG previews (`nailforce view`)
 
 using Line = std::shared_ptr<const std::string>;  // one message, '\n'-terminated
 Line make_line(const nlohmann::json& j);
@@ -83,8 +84,7 @@ class Server {
     int fd = -1;
     SocketKind kind{};
     ucred cred{};
-    std::string in;
-    bool discarding = false;  // inside an oversize line: skip to its newline
+    LineSplitter splitter;    // request lines (request_parse.h)
     struct Queued {
       Line line;
       uint64_t told = 0;      // a "dropped" notice: the count it carries
@@ -94,6 +94,7 @@ class Server {
     bool want_out = false;
     uint64_t dropped = 0, dropped_untold = 0;
     bool sub_predictions = false, sub_status = false;
+    bool sub_frames = false;  // only when named: {"topics":["frames"]}
   };
   void accept_on(int listen_fd, SocketKind kind);
   void on_client(uint64_t id, uint32_t events);

@@ -1,6 +1,5 @@
 #include "estimator/direction/atlas.h"
 
-#include <algorithm>
 #include <map>
 #include <set>
 

@@ -11,12 +11,11 @@
 //   whose images are in the atlas). For a subject that is not, we add a common layer
 //   (`common_layer`): the same two Gaussians trained on every atlas subject's images. It
 //   needs no individual training, so it keeps the classifier calibration-free.
+#include <Eigen/Core>
 #include <array>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
-
-#include <Eigen/Core>
-#include <nlohmann/json.hpp>
 
 #include "estimator/direction/bayes.h"
 #include "estimator/direction/direction.h"
@@ -41,7 +40,7 @@ struct TrainSettings {
   // pooled one was chosen on a development population (docs/direction.md).
   BayesSettings bayes{.shrinkage = 0.3, .ridge = 1e-6};
   BayesSettings subject_bayes{.shrinkage = 0.2, .ridge = 1e-6};  // layer 2, per subject (~20 images a class)
-  bool hierarchical = true;     // train layer 2
+  bool hierarchical = true;                                      // train layer 2
 
   void validate() const;
 };
@@ -50,13 +49,13 @@ struct Atlas {
   RegistrationConfig registration;
   FeatureSettings features;
   TrainSettings training;
-  PcaLda lda;                          // six classes, five discriminants
-  GaussianBayes bayes;                 // six classes
-  PcaLda lda_yz;                       // −fy, −fz, zero: two discriminants (empty if !hierarchical)
-  std::vector<SubjectLayer> subjects;  // per-subject layer 2
-  SubjectLayer common_layer;           // layer 2 from every atlas subject (subject "*")
+  PcaLda lda;                                  // six classes, five discriminants
+  GaussianBayes bayes;                         // six classes
+  PcaLda lda_yz;                               // −fy, −fz, zero: two discriminants (empty if !hierarchical)
+  std::vector<SubjectLayer> subjects;          // per-subject layer 2
+  SubjectLayer common_layer;                   // layer 2 from every atlas subject (subject "*")
   std::vector<std::string> training_subjects;  // every subject whose images built the atlas
-  std::vector<int> class_counts;       // training images per class
+  std::vector<int> class_counts;               // training images per class
   nlohmann::json provenance = nlohmann::json::object();
 
   int resolution() const { return features.resolution; }
@@ -74,9 +73,9 @@ Atlas train_atlas(const Eigen::Ref<const Eigen::MatrixXd>& X, const std::vector<
                   const FeatureSettings& features, const TrainSettings& training = {});
 
 struct Decision {
-  int label = -1;                           // 0..5 (kClassNames)
+  int label = -1;                                // 0..5 (kClassNames)
   std::array<double, kClasses> probabilities{};  // posterior, sums to 1
-  bool layer2 = false;                      // the subject layer decided between −fy and −fz
+  bool layer2 = false;                           // the subject layer decided between −fy and −fz
 };
 
 // `layer` may be null (layer 1 only).

@@ -13,9 +13,12 @@ namespace {
 
 const char* model_name(IntrafingerModel m) {
   switch (m) {
-    case IntrafingerModel::homography: return "homography";
-    case IntrafingerModel::affine: return "affine";
-    case IntrafingerModel::similarity: return "similarity";
+    case IntrafingerModel::homography:
+      return "homography";
+    case IntrafingerModel::affine:
+      return "affine";
+    case IntrafingerModel::similarity:
+      return "similarity";
   }
   return "?";
 }
@@ -50,7 +53,9 @@ struct Reader {
   [[noreturn]] void bad(const std::string& field, const std::string& found, const std::string& expected) const {
     throw Error(file + ": " + field + ": " + found + ", expected " + expected);
   }
-  static std::string dims(const Eigen::MatrixXd& m) { return std::to_string(m.rows()) + "×" + std::to_string(m.cols()); }
+  static std::string dims(const Eigen::MatrixXd& m) {
+    return std::to_string(m.rows()) + "×" + std::to_string(m.cols());
+  }
 
   Eigen::MatrixXd matrix(hid_t loc, const std::string& where, const std::string& name, Eigen::Index rows,
                          Eigen::Index cols, const std::string& why) const {
@@ -65,10 +70,9 @@ struct Reader {
   PcaLda lda(hid_t g, const std::string& where, Eigen::Index D, int k_max, int N) const {
     const Eigen::Index cols = Eigen::Index(h5::dims(h5::open_dataset(g, "W")).back());
     const int k = int(std::min<Eigen::Index>(k_max, D));
-    if (cols != k)
-      bad(where + "W", std::to_string(cols) + " columns", std::to_string(k) + " discriminants");
-    const std::string why = "resolution " + std::to_string(N) + "×" + std::to_string(N) + ", " + std::to_string(k) +
-                            " discriminants";
+    if (cols != k) bad(where + "W", std::to_string(cols) + " columns", std::to_string(k) + " discriminants");
+    const std::string why =
+        "resolution " + std::to_string(N) + "×" + std::to_string(N) + ", " + std::to_string(k) + " discriminants";
     PcaLda l;
     l.mean = matrix(g, where, "mean", D, 1, why).col(0);
     l.W = matrix(g, where, "W", D, k, why);
@@ -222,7 +226,8 @@ Atlas read_atlas(const std::filesystem::path& path) {
   if (const std::string fmt = h5::get_attr_string(f, "format"); fmt != kAtlasFormat)
     rd.bad("attribute 'format'", "'" + fmt + "'", std::string("'") + kAtlasFormat + "' (not a direction atlas)");
   if (const int64_t v = h5::get_attr_int(f, "format_version"); v != kAtlasFormatVersion)
-    rd.bad("attribute 'format_version'", std::to_string(v), std::to_string(kAtlasFormatVersion) + " (the version this build reads)");
+    rd.bad("attribute 'format_version'", std::to_string(v),
+           std::to_string(kAtlasFormatVersion) + " (the version this build reads)");
 
   Atlas a;
   try {
@@ -259,10 +264,14 @@ Atlas read_atlas(const std::filesystem::path& path) {
     r.view.min_area_fraction = h5::get_attr_double(g, "min_area_fraction");
     IntrafingerSettings& i = r.intrafinger;
     const std::string m = h5::get_attr_string(g, "intrafinger_model");
-    if (m == "homography") i.model = IntrafingerModel::homography;
-    else if (m == "affine") i.model = IntrafingerModel::affine;
-    else if (m == "similarity") i.model = IntrafingerModel::similarity;
-    else rd.bad("/registration attribute 'intrafinger_model'", "'" + m + "'", "homography, affine or similarity");
+    if (m == "homography")
+      i.model = IntrafingerModel::homography;
+    else if (m == "affine")
+      i.model = IntrafingerModel::affine;
+    else if (m == "similarity")
+      i.model = IntrafingerModel::similarity;
+    else
+      rd.bad("/registration attribute 'intrafinger_model'", "'" + m + "'", "homography, affine or similarity");
     i.max_features = int(h5::get_attr_int(g, "max_features"));
     i.quality = h5::get_attr_double(g, "quality");
     i.min_distance_px = h5::get_attr_double(g, "min_distance_px");
@@ -341,7 +350,8 @@ Atlas read_atlas(const std::filesystem::path& path) {
       try {
         a.subjects.push_back({ids[size_t(s)], GaussianBayes(mu, cov)});
       } catch (const Error& e) {
-        rd.bad("/layer2/subject_covariances (subject " + ids[size_t(s)] + ")", e.what(), "positive-definite covariances");
+        rd.bad("/layer2/subject_covariances (subject " + ids[size_t(s)] + ")", e.what(),
+               "positive-definite covariances");
       }
     }
   }

@@ -1,11 +1,10 @@
 #include "estimator/direction/atlas_shape.h"
 
+#include <Eigen/Sparse>
+#include <Eigen/SparseCholesky>
 #include <cmath>
 #include <mutex>
 #include <numbers>
-
-#include <Eigen/Sparse>
-#include <Eigen/SparseCholesky>
 
 #include "estimator/error.h"
 
@@ -79,8 +78,8 @@ struct ElasticWarp::Impl {
   AtlasShape shape;
   cv::Size size;
   enum Kind : uint8_t { kOutside, kFree, kNailBand, kOuterBand };
-  std::vector<Kind> kind;        // per canvas pixel
-  std::vector<int> free_index;   // per canvas pixel, index among free pixels
+  std::vector<Kind> kind;       // per canvas pixel
+  std::vector<int> free_index;  // per canvas pixel, index among free pixels
   std::vector<int> fixed_pixels;
   std::vector<double> fixed_theta, fixed_rho;  // atlas polar coordinates of fixed pixels
   std::vector<int> free_pixels;

@@ -20,9 +20,8 @@
 // and the system matrix depends only on the atlas, so it is factorised once and each
 // finger costs two sparse back-substitutions.
 #include <memory>
-#include <vector>
-
 #include <opencv2/core.hpp>
+#include <vector>
 
 namespace nf::direction {
 
@@ -37,8 +36,8 @@ struct AtlasShape {
   void validate() const;  // throws nf::Error naming the field
   bool operator==(const AtlasShape&) const = default;
 
-  cv::Size canvas() const;                  // canvas size [canvas px]
-  cv::Point2d centre() const;               // disk centre [atlas px]
+  cv::Size canvas() const;     // canvas size [canvas px]
+  cv::Point2d centre() const;  // disk centre [atlas px]
   // Atlas position [atlas px] of canvas pixel (col, row) (pixel centres at +0.5).
   cv::Point2d atlas_of(int col, int row) const { return {(col + 0.5) / scale, (row + 0.5) / scale}; }
   bool in_nail(cv::Point2d a) const;
@@ -55,8 +54,8 @@ struct AtlasShape {
 // outer_radius): where the nail circle's point at theta and the outer outline's point at
 // theta come from in the source image.
 struct BoundaryMap {
-  cv::Point2d nail_centre;  // source position of the disk's centre (used to scale the
-                            // circle's values radially for pixels just off it)
+  cv::Point2d nail_centre;         // source position of the disk's centre (used to scale the
+                                   // circle's values radially for pixels just off it)
   std::vector<cv::Point2d> nail;   // n samples at theta = 2π k / n
   std::vector<cv::Point2d> outer;  // n samples at theta = 2π k / n
 };

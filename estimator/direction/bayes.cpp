@@ -1,9 +1,8 @@
 #include "estimator/direction/bayes.h"
 
+#include <Eigen/Cholesky>
 #include <cmath>
 #include <numbers>
-
-#include <Eigen/Cholesky>
 
 #include "estimator/error.h"
 
@@ -28,7 +27,8 @@ GaussianBayes::GaussianBayes(std::vector<Eigen::VectorXd> means, std::vector<Eig
                   std::to_string(cov_[c].rows()) + "x" + std::to_string(cov_[c].cols()) + ", expected " +
                   std::to_string(d));
     if (!mean_[c].allFinite() || !cov_[c].allFinite()) throw Error("Bayes classifier: " + cls + " is not finite");
-    if (!cov_[c].isApprox(cov_[c].transpose(), 1e-9)) throw Error("Bayes classifier: " + cls + " covariance is not symmetric");
+    if (!cov_[c].isApprox(cov_[c].transpose(), 1e-9))
+      throw Error("Bayes classifier: " + cls + " covariance is not symmetric");
     Eigen::LLT<Eigen::MatrixXd> llt(cov_[c]);
     if (llt.info() != Eigen::Success) throw Error("Bayes classifier: " + cls + " covariance is not positive definite");
     const Eigen::MatrixXd L = llt.matrixL();

@@ -10,10 +10,9 @@
 // ridge of `ridge` × tr(Σ_pooled)/d keeps it invertible. With ~20 images per class and
 // subject a class covariance estimated from 15 subjects describes those subjects; the
 // shrinkage hedges for the next one.
+#include <Eigen/Core>
 #include <string>
 #include <vector>
-
-#include <Eigen/Core>
 
 namespace nf::direction {
 

@@ -1,9 +1,8 @@
 #include "estimator/direction/bspline.h"
 
+#include <Eigen/Cholesky>
 #include <cmath>
 #include <set>
-
-#include <Eigen/Cholesky>
 
 #include "estimator/error.h"
 

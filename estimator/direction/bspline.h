@@ -8,10 +8,9 @@
 // where B3 is the uniform cubic B-spline kernel (support [−2, 2]). Periodicity makes the
 // curve closed with continuous position, tangent and curvature at every t, the seam
 // t = 0 ≡ K included: closure is a property of the representation, not of the data.
-#include <vector>
-
 #include <Eigen/Core>
 #include <opencv2/core.hpp>
+#include <vector>
 
 namespace nf::direction {
 
@@ -25,8 +24,8 @@ class ClosedBSpline {
   //   Σ_i w_i |p(t_i) − p_i|² + smoothness · Σ_k |c_{k+1} − 2 c_k + c_{k−1}|².
   // Throws nf::Error when K < 4, the sizes disagree, or the points do not determine the
   // curve (fewer than 4 distinct parameters with positive weight).
-  static ClosedBSpline fit(const std::vector<cv::Point2d>& p, const std::vector<double>& t, int K,
-                           double smoothness, const std::vector<double>& w = {});
+  static ClosedBSpline fit(const std::vector<cv::Point2d>& p, const std::vector<double>& t, int K, double smoothness,
+                           const std::vector<double>& w = {});
 
   int size() const { return int(c_.size()); }  // K
   const std::vector<cv::Point2d>& control() const { return c_; }

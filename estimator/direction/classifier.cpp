@@ -12,9 +12,9 @@ DirectionClassifier::DirectionClassifier(std::shared_ptr<const Atlas> atlas)
 void DirectionClassifier::set_reference(const cv::Mat& zero_force_frame, const std::string& subject, Layer2 layer2) {
   auto s = std::make_unique<SubjectRegistration>(zero_force_frame, atlas_->registration);
   subject_ = std::move(s);
-  layer_ = layer2 == Layer2::none            ? nullptr
-           : layer2 == Layer2::own           ? atlas_->subject_layer(subject)
-                                             : atlas_->layer_for(subject);
+  layer_ = layer2 == Layer2::none  ? nullptr
+           : layer2 == Layer2::own ? atlas_->subject_layer(subject)
+                                   : atlas_->layer_for(subject);
 }
 
 DirectionResult DirectionClassifier::classify(const cv::Mat& frame) {

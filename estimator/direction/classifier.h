@@ -16,9 +16,8 @@
 // throw; failures come back in the result. set_reference() throws nf::Error.
 #include <array>
 #include <memory>
-#include <string>
-
 #include <opencv2/core.hpp>
+#include <string>
 
 #include "estimator/direction/atlas.h"
 #include "estimator/direction/subject.h"
@@ -34,11 +33,11 @@ enum class Layer2 {
 
 struct DirectionResult {
   bool ok = false;
-  std::string failure;                       // why not, when !ok
-  int label = -1;                            // 0..5, kClassNames
+  std::string failure;                           // why not, when !ok
+  int label = -1;                                // 0..5, kClassNames
   std::array<double, kClasses> probabilities{};  // posterior over kClassNames
-  bool layer2 = false;                       // the −fy/−fz layer decided
-  IntrafingerResult intrafinger;             // registration details
+  bool layer2 = false;                           // the −fy/−fz layer decided
+  IntrafingerResult intrafinger;                 // registration details
 
   const char* name() const { return label >= 0 ? class_name(label) : "none"; }
 };

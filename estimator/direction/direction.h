@@ -5,12 +5,11 @@
 // Force frame: docs/force-frame.md. The names are 000's, as written in labels.csv
 // (docs/session-format.md): "-fz" is the pressing class (fz > 0 in our frame), "-fy" a
 // pull toward the palm.
+#include <Eigen/Core>
 #include <array>
 #include <optional>
 #include <string>
 #include <string_view>
-
-#include <Eigen/Core>
 
 namespace nf::direction {
 

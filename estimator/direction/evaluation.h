@@ -5,9 +5,8 @@
 // matrix.
 #include <array>
 #include <map>
-#include <string>
-
 #include <nlohmann/json.hpp>
+#include <string>
 
 #include "estimator/direction/atlas.h"
 
@@ -23,8 +22,8 @@ struct Scores {
   std::array<std::array<int64_t, kClasses>, kClasses> confusion{};  // [truth][decided]
   Tally all, merged_yz, no_fy;
   std::array<Tally, kClasses> per_class{}, per_class_merged{}, per_class_no_fy{};
-  Tally press;     // zero vs any other class, on every frame
-  Tally fz_zero;   // −fz vs zero, on frames of those two classes (000 Table II, col. 4)
+  Tally press;         // zero vs any other class, on every frame
+  Tally fz_zero;       // −fz vs zero, on frames of those two classes (000 Table II, col. 4)
   int64_t layer2 = 0;  // decisions the subject layer made
 
   void add(int truth, const Decision& d);

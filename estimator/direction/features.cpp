@@ -1,9 +1,8 @@
 #include "estimator/direction/features.h"
 
 #include <algorithm>
-#include <vector>
-
 #include <opencv2/imgproc.hpp>
+#include <vector>
 
 #include "estimator/error.h"
 
@@ -11,9 +10,12 @@ namespace nf::direction {
 
 const char* to_string(FeatureMode m) {
   switch (m) {
-    case FeatureMode::raw: return "raw";
-    case FeatureMode::ratio: return "ratio";
-    case FeatureMode::difference: return "difference";
+    case FeatureMode::raw:
+      return "raw";
+    case FeatureMode::ratio:
+      return "ratio";
+    case FeatureMode::difference:
+      return "difference";
   }
   return "?";
 }

@@ -11,10 +11,9 @@
 // leaves the coloration response, the thing that is common to all fingers. `gain`
 // divides each image by its median ratio to the reference before that (or, in raw mode,
 // by its mean), cancelling global lighting drift. docs/direction.md has the comparison.
-#include <string>
-
 #include <Eigen/Core>
 #include <opencv2/core.hpp>
+#include <string>
 
 namespace nf::direction {
 

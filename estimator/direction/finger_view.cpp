@@ -1,9 +1,8 @@
 #include "estimator/direction/finger_view.h"
 
+#include <Eigen/Core>
 #include <algorithm>
 #include <cmath>
-
-#include <Eigen/Core>
 #include <opencv2/imgproc.hpp>
 
 #include "estimator/error.h"
@@ -25,9 +24,9 @@ namespace {
 RegistrationSettings pose_settings(const ViewSettings& s) {
   s.validate();
   RegistrationSettings r;
-  r.rows = r.cols = 2;     // only the pose is used
-  r.channel = 0;           // it is given the single working channel
-  r.crop_aspect = 0.6;     // the pose needs the distal finger only; keeps low fingers in view
+  r.rows = r.cols = 2;  // only the pose is used
+  r.channel = 0;        // it is given the single working channel
+  r.crop_aspect = 0.6;  // the pose needs the distal finger only; keeps low fingers in view
   r.segment_max_dim = s.work_max_dim;
   r.min_contrast = s.min_contrast;
   r.min_area_fraction = s.min_area_fraction;

@@ -3,7 +3,6 @@
 #include <algorithm>
 #include <cmath>
 #include <numbers>
-
 #include <opencv2/imgproc.hpp>
 
 #include "estimator/error.h"
@@ -143,7 +142,8 @@ SubjectWarp build_subject_warp(const FingerView& ref, const AtlasShape& shape, c
   b.nail = correspond(circle_loop, circle_anchor, nail_loop, nail_src_anchor);
 
   // Skin outline: rays from the nail's centre to the silhouette or the proximal cut.
-  const double proximal = std::hypot((nail_loop.at(nail_src_anchor[3]) - c).x, (nail_loop.at(nail_src_anchor[3]) - c).y);
+  const double proximal =
+      std::hypot((nail_loop.at(nail_src_anchor[3]) - c).x, (nail_loop.at(nail_src_anchor[3]) - c).y);
   w.cut_depth_px = shape.trapezoid_height / shape.nail_radius * proximal;
   enum Hit { kSilhouette, kCut };
   std::vector<cv::Point2d> outline(kTable);
@@ -195,10 +195,9 @@ SubjectWarp build_subject_warp(const FingerView& ref, const AtlasShape& shape, c
   const Loop atlas_loop(atlas_outline);
   const double half_b = shape.trapezoid_bottom / 2, h = shape.trapezoid_height;
   const double th_bl = std::atan2(-h, -half_b) + kTwoPi, th_br = std::atan2(-h, half_b) + kTwoPi;
-  const std::vector<double> atlas_anchor = {atlas_loop.arc_at_index(0), atlas_loop.arc_at_index(kTable / 4.0),
-                                            atlas_loop.arc_at_index(kTable / 2.0),
-                                            atlas_loop.arc_at_index(th_bl / kTwoPi * kTable),
-                                            atlas_loop.arc_at_index(th_br / kTwoPi * kTable)};
+  const std::vector<double> atlas_anchor = {
+      atlas_loop.arc_at_index(0), atlas_loop.arc_at_index(kTable / 4.0), atlas_loop.arc_at_index(kTable / 2.0),
+      atlas_loop.arc_at_index(th_bl / kTwoPi * kTable), atlas_loop.arc_at_index(th_br / kTwoPi * kTable)};
   b.outer = correspond(atlas_loop, atlas_anchor, src_outline, outline_anchor);
 
   w.map = ElasticWarp::for_shape(shape)->solve(b);
@@ -207,7 +206,8 @@ SubjectWarp build_subject_warp(const FingerView& ref, const AtlasShape& shape, c
   const double orient = pose.v.x * (-pose.d.y) - pose.v.y * (-pose.d.x) > 0 ? 1.0 : -1.0;
   for (int y = 0; y + 1 < w.map.rows; ++y) {
     for (int x = 0; x + 1 < w.map.cols; ++x) {
-      const cv::Vec2f p = w.map.at<cv::Vec2f>(y, x), px = w.map.at<cv::Vec2f>(y, x + 1), py = w.map.at<cv::Vec2f>(y + 1, x);
+      const cv::Vec2f p = w.map.at<cv::Vec2f>(y, x), px = w.map.at<cv::Vec2f>(y, x + 1),
+                      py = w.map.at<cv::Vec2f>(y + 1, x);
       if (p[0] < 0 || px[0] < 0 || py[0] < 0) continue;
       const double det = double(px[0] - p[0]) * (py[1] - p[1]) - double(px[1] - p[1]) * (py[0] - p[0]);
       if (orient * det <= 0) ++w.folds;

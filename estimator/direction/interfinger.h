@@ -11,10 +11,9 @@
 // its centre (distal, lateral ×2, proximal) go to the circle's top, sides and bottom; on
 // the outline, the two lateral points level with the nail's centre, the distal point and
 // the two ends of the cut go to the ring's sides, its top and the trapezoid's corners.
+#include <opencv2/core.hpp>
 #include <string>
 #include <vector>
-
-#include <opencv2/core.hpp>
 
 #include "estimator/direction/atlas_shape.h"
 #include "estimator/direction/finger_view.h"

@@ -2,7 +2,6 @@
 
 #include <algorithm>
 #include <cmath>
-
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgproc.hpp>
 
@@ -69,8 +68,8 @@ std::vector<cv::Point2f> corners(const cv::Mat& tex, const cv::Mat& mask, const 
   cv::sqrt(energy, energy);
   cv::divide(tex, energy + 1e-3, normalised);
   std::vector<cv::Point2f> pts;
-  cv::goodFeaturesToTrack(normalised, pts, s.max_features, s.quality, s.min_distance_px, inner, s.block_size,
-                          true, s.harris_k);
+  cv::goodFeaturesToTrack(normalised, pts, s.max_features, s.quality, s.min_distance_px, inner, s.block_size, true,
+                          s.harris_k);
   if (pts.size() >= 4) {
     cv::cornerSubPix(normalised, pts, cv::Size(2, 2), cv::Size(-1, -1),
                      cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 10, 0.03));
@@ -171,8 +170,8 @@ IntrafingerResult IntrafingerRegistrar::run(const FingerView& frame) const {
     return r;
   }
   if (ref_pts_.size() < size_t(s_.min_inliers)) {
-    r.failure = "reference image has " + std::to_string(ref_pts_.size()) + " corners, need " +
-                std::to_string(s_.min_inliers);
+    r.failure =
+        "reference image has " + std::to_string(ref_pts_.size()) + " corners, need " + std::to_string(s_.min_inliers);
     return r;
   }
   // Coarse: silhouette similarity, frame -> reference. Match in the reference's frame.
@@ -223,8 +222,8 @@ IntrafingerResult IntrafingerRegistrar::run(const FingerView& frame) const {
   r.features = int(ref_pts_.size());
   r.pairs = int(src.size());
   if (src.size() < size_t(s_.min_inliers)) {
-    r.failure = "too few correlated pairs (" + std::to_string(src.size()) + " of " +
-                std::to_string(ref_pts_.size()) + " corners, need " + std::to_string(s_.min_inliers) + ")";
+    r.failure = "too few correlated pairs (" + std::to_string(src.size()) + " of " + std::to_string(ref_pts_.size()) +
+                " corners, need " + std::to_string(s_.min_inliers) + ")";
     return r;
   }
   std::vector<uchar> inl;
@@ -256,14 +255,14 @@ IntrafingerResult IntrafingerRegistrar::run(const FingerView& frame) const {
   }
   r.rms_px = r.inliers ? std::sqrt(sse / r.inliers) : 0;
   if (r.inliers < s_.min_inliers) {
-    r.failure = "too few RANSAC inliers (" + std::to_string(r.inliers) + ", need " +
-                std::to_string(s_.min_inliers) + ")";
+    r.failure =
+        "too few RANSAC inliers (" + std::to_string(r.inliers) + ", need " + std::to_string(s_.min_inliers) + ")";
     return r;
   }
   const cv::Matx33d Hn = Hf * (1.0 / Hf(2, 2));
   if (std::abs(Hn(2, 0)) > s_.max_perspective || std::abs(Hn(2, 1)) > s_.max_perspective) {
-    r.failure = "implausible homography (perspective terms " + std::to_string(Hn(2, 0)) + ", " +
-                std::to_string(Hn(2, 1)) + ")";
+    r.failure =
+        "implausible homography (perspective terms " + std::to_string(Hn(2, 0)) + ", " + std::to_string(Hn(2, 1)) + ")";
     return r;
   }
   r.H = Hn * r.coarse;

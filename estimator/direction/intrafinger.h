@@ -25,10 +25,9 @@
 //    parameters fitted to ~30 pairs over part of the finger extrapolate worse than the
 //    silhouette alone; docs/direction.md has the figures).
 
+#include <opencv2/core.hpp>
 #include <string>
 #include <vector>
-
-#include <opencv2/core.hpp>
 
 #include "estimator/direction/finger_view.h"
 
@@ -39,10 +38,10 @@ enum class IntrafingerModel { homography, affine, similarity };
 
 struct IntrafingerSettings {
   IntrafingerModel model = IntrafingerModel::similarity;  // 000: homography (see docs/direction.md)
-  int max_features = 120;        // Harris corners of the reference
-  double quality = 0.001;        // corner strength relative to the strongest
-  double min_distance_px = 6;    // between corners [working px]
-  int block_size = 5;            // Harris structure-tensor window [px]
+  int max_features = 120;                                 // Harris corners of the reference
+  double quality = 0.001;                                 // corner strength relative to the strongest
+  double min_distance_px = 6;                             // between corners [working px]
+  int block_size = 5;                                     // Harris structure-tensor window [px]
   double harris_k = 0.04;
   double edge_margin_px = 6;     // corners this close to the silhouette are ignored [px]
   int window_px = 11;            // correlation window side (odd) [px]
@@ -50,20 +49,20 @@ struct IntrafingerSettings {
   double min_correlation = 0.7;  // NCC of a pair, at least
   double ransac_px = 1.0;        // RANSAC inlier threshold [px]
   int min_inliers = 12;
-  double max_perspective = 2e-3; // |h31|, |h32| of a plausible homography [1/px]
+  double max_perspective = 2e-3;  // |h31|, |h32| of a plausible homography [1/px]
 
   void validate() const;  // throws nf::Error naming the field
 };
 
 struct IntrafingerResult {
   bool ok = false;
-  std::string failure;       // why not, when !ok
-  cv::Matx33d H = cv::Matx33d::eye();  // frame working px -> reference working px
+  std::string failure;                      // why not, when !ok
+  cv::Matx33d H = cv::Matx33d::eye();       // frame working px -> reference working px
   cv::Matx33d coarse = cv::Matx33d::eye();  // the silhouette similarity alone
-  int features = 0;          // Harris corners of the reference
-  int pairs = 0;             // mutual-best correlated pairs
-  int inliers = 0;           // RANSAC inliers
-  double rms_px = 0;         // inlier reprojection error [working px]
+  int features = 0;                         // Harris corners of the reference
+  int pairs = 0;                            // mutual-best correlated pairs
+  int inliers = 0;                          // RANSAC inliers
+  double rms_px = 0;                        // inlier reprojection error [working px]
 };
 
 // Holds one reference image's corners and windows. run() is const and thread-safe.
@@ -80,8 +79,8 @@ class IntrafingerRegistrar {
   FingerPose ref_pose_;
   cv::Mat ref_texture_;
   std::vector<cv::Point2f> ref_pts_;
-  cv::Mat ref_windows_;        // normalised window of each corner, one per row
-  std::vector<bool> ref_ok_;   // the corner's window is whole and not flat
+  cv::Mat ref_windows_;          // normalised window of each corner, one per row
+  std::vector<bool> ref_ok_;     // the corner's window is whole and not flat
   cv::Mat ref_sum_, ref_sqsum_;  // integral images of ref_texture_
 };
 

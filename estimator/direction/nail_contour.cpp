@@ -3,7 +3,6 @@
 #include <algorithm>
 #include <cmath>
 #include <numbers>
-
 #include <opencv2/imgproc.hpp>
 
 #include "estimator/error.h"
@@ -187,7 +186,8 @@ cv::Mat nail_mask(const NailContour& c, cv::Size size) {
   const std::vector<cv::Point2d> poly = c.curve.sample(720);
   std::vector<cv::Point> ip;
   constexpr int kShift = 4;
-  for (const cv::Point2d& p : poly) ip.emplace_back(int(std::lround(p.x * (1 << kShift))), int(std::lround(p.y * (1 << kShift))));
+  for (const cv::Point2d& p : poly)
+    ip.emplace_back(int(std::lround(p.x * (1 << kShift))), int(std::lround(p.y * (1 << kShift))));
   cv::fillPoly(m, std::vector<std::vector<cv::Point>>{ip}, cv::Scalar(255), cv::LINE_8, kShift);
   return m;
 }

@@ -13,10 +13,9 @@
 // The spline is fitted robustly (points further than 3 robust SDs from the fit are
 // dropped and it is refitted), then the centre is re-taken from the fitted region and
 // the rays are cast once more.
+#include <opencv2/core.hpp>
 #include <string>
 #include <vector>
-
-#include <opencv2/core.hpp>
 
 #include "estimator/direction/bspline.h"
 #include "estimator/direction/finger_view.h"
@@ -24,14 +23,14 @@
 namespace nf::direction {
 
 struct NailSettings {
-  double blur_px = 1.5;        // Gaussian sigma before Canny [working px]
-  double contrast_gain = 400;  // 8-bit levels per unit relative chromaticity change
+  double blur_px = 1.5;                    // Gaussian sigma before Canny [working px]
+  double contrast_gain = 400;              // 8-bit levels per unit relative chromaticity change
   double canny_low = 15, canny_high = 40;  // Canny hysteresis thresholds (L2 gradient)
   double silhouette_margin_frac = 0.035;   // edges this close to the silhouette are ignored,
                                            // as a fraction of the finger width
   int rays = 180;
-  int control_points = 20;     // K of the closed B-spline
-  double smoothness = 0.5;     // second-difference penalty of the fit
+  int control_points = 20;  // K of the closed B-spline
+  double smoothness = 0.5;  // second-difference penalty of the fit
   int robust_iterations = 3;
 
   void validate() const;  // throws nf::Error naming the field

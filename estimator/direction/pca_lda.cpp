@@ -1,11 +1,10 @@
 #include "estimator/direction/pca_lda.h"
 
+#include <Eigen/Eigenvalues>
+#include <Eigen/SVD>
 #include <algorithm>
 #include <cmath>
 #include <numeric>
-
-#include <Eigen/Eigenvalues>
-#include <Eigen/SVD>
 
 #include "estimator/error.h"
 
@@ -13,9 +12,12 @@ namespace nf::direction {
 
 const char* to_string(PcSelection s) {
   switch (s) {
-    case PcSelection::correlation: return "correlation";
-    case PcSelection::ranked: return "ranked";
-    case PcSelection::variance: return "variance";
+    case PcSelection::correlation:
+      return "correlation";
+    case PcSelection::ranked:
+      return "ranked";
+    case PcSelection::variance:
+      return "variance";
   }
   return "?";
 }

@@ -23,10 +23,9 @@
 //
 // Cost: PCA through the M×M Gram matrix when M < D (one symmetric eigenproblem of size
 // min(M, D)); the D×D covariance otherwise.
+#include <Eigen/Core>
 #include <string>
 #include <vector>
-
-#include <Eigen/Core>
 
 namespace nf::direction {
 
@@ -36,22 +35,22 @@ PcSelection parse_pc_selection(const std::string& s);  // throws nf::Error
 
 struct PcaLdaSettings {
   PcSelection selection = PcSelection::variance;  // docs/direction.md compares the three
-  double sb_fraction = 0.99;         // correlation, ranked: share of the S_B subspace to cover
-  double variance_fraction = 0.999;  // variance: share of tr S_T to cover
-  int max_pcs = 0;                  // 0: M − C
-  double ridge = 1e-3;              // S_T ridge, relative to the kept PCs' mean eigenvalue
+  double sb_fraction = 0.99;                      // correlation, ranked: share of the S_B subspace to cover
+  double variance_fraction = 0.999;               // variance: share of tr S_T to cover
+  int max_pcs = 0;                                // 0: M − C
+  double ridge = 1e-3;                            // S_T ridge, relative to the kept PCs' mean eigenvalue
 
   void validate() const;  // throws nf::Error naming the field
 };
 
 struct PcaLda {
-  Eigen::VectorXd mean;         // m, D
-  Eigen::MatrixXd W;            // D × k, k = C − 1 (fewer if the data span fewer dimensions):
-                                // feature = Wᵀ (I − m)
-  Eigen::VectorXd criterion;    // generalised eigenvalue λ of each discriminant (0..1)
-  int pcs = 0;                  // PCs kept
-  int rank = 0;                 // non-null PCs of S_T
-  double sb_covered = 0;        // share of tr S_B in the kept PCs
+  Eigen::VectorXd mean;       // m, D
+  Eigen::MatrixXd W;          // D × k, k = C − 1 (fewer if the data span fewer dimensions):
+                              // feature = Wᵀ (I − m)
+  Eigen::VectorXd criterion;  // generalised eigenvalue λ of each discriminant (0..1)
+  int pcs = 0;                // PCs kept
+  int rank = 0;               // non-null PCs of S_T
+  double sb_covered = 0;      // share of tr S_B in the kept PCs
 
   int dim() const { return int(W.cols()); }
   Eigen::VectorXd project(const Eigen::Ref<const Eigen::VectorXd>& x) const { return W.transpose() * (x - mean); }

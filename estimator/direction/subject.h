@@ -5,9 +5,8 @@
 // register_frame() takes any later image of that finger to the atlas canvas:
 //   frame --FingerViewer--> working view --H (intrafinger)--> reference --warp--> canvas.
 // The two maps are composed and the frame is sampled once (cubic), background 0.
-#include <string>
-
 #include <opencv2/core.hpp>
+#include <string>
 
 #include "estimator/direction/atlas_shape.h"
 #include "estimator/direction/finger_view.h"

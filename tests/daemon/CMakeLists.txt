@@ -2,7 +2,7 @@ nf_add_gtest(test_session
   SOURCES test_csv.cpp test_import_dir.cpp test_session_h5.cpp
   LIBS nf_session)
 nf_add_gtest(test_offline
-  SOURCES test_plot.cpp
+  SOURCES test_plot.cpp test_tracking.cpp
   LIBS nf_offline)
 
 # The session file must be readable without our code: h5py reads what `nailforce import` wrote.

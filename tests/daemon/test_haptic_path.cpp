@@ -122,6 +122,67 @@ struct Rig {
   }
 };
 
+// The break schedule (002: "a few short breaks"): a hold at the preload after every N
+// calibration setpoints, counted from setpoint 0 so a resumed run keeps it; none after the
+// last calibration setpoint and none among the validation points.
+TEST(CalibrationProgram, BreaksAfterEveryNCalibrationSetpointsAndResumeKeepsTheSchedule) {
+  ProgramPlan plan;
+  plan.preload = {0, 0, 1.0};
+  plan.engage_s = 1.0;
+  for (int i = 0; i < 10; ++i) plan.cal_points.push_back({0.1 * i, 0, 2.0 + 0.1 * i});
+  for (int i = 0; i < 3; ++i) plan.val_points.push_back({0, 0.2 * i, 3.0});
+  plan.ramp_s = 0.1;
+  plan.hold_s = 0.4;
+  plan.rate_n_per_s = 20;
+  plan.break_every = 4;
+  plan.break_s = 2.0;
+
+  auto phases = [](const Program& p) {
+    std::vector<std::pair<CalPhase, int>> v;  // (phase, index_base) of each segment
+    for (const auto& s : p.segments) v.emplace_back(s.phase, s.index_base);
+    return v;
+  };
+  using P = std::vector<std::pair<CalPhase, int>>;
+  const Program full = make_program(plan);
+  EXPECT_EQ(phases(full), (P{{CalPhase::calibration, 0}, {CalPhase::rest, 0}, {CalPhase::calibration, 4},
+                             {CalPhase::rest, 0}, {CalPhase::calibration, 8}, {CalPhase::validation, 0},
+                             {CalPhase::unload, 0}}));
+  // Each break holds the preload for break_s after its ramp; the setpoint after it is the
+  // next calibration index.
+  const auto& brk = full.segments[1];
+  const double mid = brk.start_s + brk.traj.duration_s() - 0.5 * plan.break_s;
+  const Program::At a = full.at(mid);
+  EXPECT_EQ(a.phase, CalPhase::rest);
+  EXPECT_EQ(a.sp, haptic::Trajectory::Phase::hold);
+  EXPECT_NEAR((a.force - plan.preload).norm(), 0.0, 1e-12);
+  EXPECT_GE(brk.traj.duration_s(), plan.break_s);
+  const Program::At after = full.at(full.segments[2].start_s + 1e-6);
+  EXPECT_EQ(after.phase, CalPhase::calibration);
+  EXPECT_EQ(after.index, 4);
+  // Without breaks: 2 s × 2 shorter.
+  ProgramPlan none = plan;
+  none.break_every = 0;
+  const Program nb = make_program(none);
+  EXPECT_EQ(phases(nb), (P{{CalPhase::calibration, 0}, {CalPhase::validation, 0}, {CalPhase::unload, 0}}));
+  EXPECT_GT(full.duration_s() - nb.duration_s(), 2 * plan.break_s);
+  // Resumed after setpoint 5 (done: 0..5): 6, 7, break, 8, 9 — the break still falls after 7.
+  ProgramPlan resumed = plan;
+  resumed.cal_from = 6;
+  EXPECT_EQ(phases(make_program(resumed)), (P{{CalPhase::calibration, 6}, {CalPhase::rest, 0}, {CalPhase::calibration, 8},
+                                              {CalPhase::validation, 0}, {CalPhase::unload, 0}}));
+  // Resumed exactly at a break boundary: no break first.
+  resumed.cal_from = 8;
+  EXPECT_EQ(phases(make_program(resumed)),
+            (P{{CalPhase::calibration, 8}, {CalPhase::validation, 0}, {CalPhase::unload, 0}}));
+  // Every calibration index is flown exactly once, in order.
+  std::vector<int> seen;
+  for (double t = 0; t < full.duration_s(); t += 0.01) {
+    const Program::At x = full.at(t);
+    if (x.phase == CalPhase::calibration && (seen.empty() || seen.back() != x.index)) seen.push_back(x.index);
+  }
+  EXPECT_EQ(seen, (std::vector<int>{0, 1, 2, 3, 4, 5, 6, 7, 8, 9}));
+}
+
 TEST(HapticPath, NominalProgramTracksAndLandsWithoutATrip) {
   Rig r;
   r.start();

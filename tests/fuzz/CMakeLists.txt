@@ -9,6 +9,8 @@ set(NF_FUZZ_TARGETS
   robotiq_stream:nf_force
   csv:nf_session
   config:nf_runtime
+  protocol:nf_protocol
+  model_file:nf_estimator
 )
 foreach(entry ${NF_FUZZ_TARGETS})
   string(REPLACE ":" ";" parts ${entry})

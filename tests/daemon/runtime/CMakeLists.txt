@@ -15,9 +15,26 @@ foreach(t ConfigTest NotifyTest ClientsTest ClientExamplesTest RecordingTest Cra
             ${NF_DAEMON_TEST_DIR}/model.h5 $<TARGET_FILE:nf_watch_c> ${CMAKE_SOURCE_DIR} ${t})
   set_tests_properties(nailforced_${t} PROPERTIES FIXTURES_REQUIRED nailforced_model TIMEOUT 120 SKIP_RETURN_CODE 77)
 endforeach()
+# Live direction classification (issue 4): a small atlas from phantom direction sessions.
+add_test(NAME nailforced_atlas_fixture
+  COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/make_atlas.sh $<TARGET_FILE:nailforce> $<TARGET_FILE:nailforce-phantom> ${NF_DAEMON_TEST_DIR})
+set_tests_properties(nailforced_atlas_fixture PROPERTIES FIXTURES_SETUP nailforced_atlas TIMEOUT 180)
+foreach(t LiveDirectionTest AtlasCommandsTest)
+  add_test(NAME nailforced_direction_${t}
+    COMMAND python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_direction_live.py $<TARGET_FILE:nailforced> $<TARGET_FILE:nailforce>
+            ${NF_DAEMON_TEST_DIR}/atlas.h5 ${CMAKE_SOURCE_DIR} ${t})
+  set_tests_properties(nailforced_direction_${t} PROPERTIES FIXTURES_REQUIRED nailforced_atlas TIMEOUT 180)
+endforeach()
+
 # The soak asserts zero lost frames over 40 s: alone, so a parallel build of the test
 # fixtures cannot starve it (a 130 ms stall of the estimator overflows its frame queue).
 set_tests_properties(nailforced_SoakTest PROPERTIES RUN_SERIAL ON)
+
+# Access control with real users and groups (as root; skipped otherwise).
+add_test(NAME nailforced_AccessTest
+  COMMAND python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_access.py $<TARGET_FILE:nailforced> ${NF_DAEMON_TEST_DIR}/model.h5
+          ${CMAKE_SOURCE_DIR} $<TARGET_FILE:nailforce>)
+set_tests_properties(nailforced_AccessTest PROPERTIES FIXTURES_REQUIRED nailforced_model TIMEOUT 120 SKIP_RETURN_CODE 77)
 
 # The unit files pass systemd's own checks.
 add_test(NAME nailforced_unit_verify
@@ -29,3 +46,13 @@ set_tests_properties(nailforced_unit_verify PROPERTIES SKIP_RETURN_CODE 77 TIMEO
 nf_add_gtest(test_daemon_runtime
   SOURCES test_handoffs.cpp test_pipeline.cpp
   LIBS nf_runtime)
+
+# The socket protocol's framing and request validation (daemon/runtime/request_parse.h).
+nf_add_gtest(test_request_parse SOURCES test_request_parse.cpp LIBS nf_protocol)
+
+# Issue 10: `nailforce view`, the technician's live page (docs/view.md).
+add_test(NAME nailforce_view
+  COMMAND python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_view.py $<TARGET_FILE:nailforced> $<TARGET_FILE:nailforce>
+          ${NF_DAEMON_TEST_DIR}/model.h5 ${CMAKE_SOURCE_DIR})
+set_tests_properties(nailforce_view PROPERTIES FIXTURES_REQUIRED nailforced_model TIMEOUT 300
+  ENVIRONMENT NF_TEST_ARTIFACTS=${CMAKE_CURRENT_BINARY_DIR}/artifacts)  # screenshots: view.png, view-calibration.png

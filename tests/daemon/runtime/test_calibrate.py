@@ -32,51 +32,18 @@ PY = "/usr/bin/python3" if os.path.exists("/usr/bin/python3") else sys.executabl
 COARSE = ["--df", "2", "--hold", "0.5", "--validation-points", "6"]
 
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import nftest  # noqa: E402
+
+
+def Client(path, timeout=15):
+    return nftest.Client(path, timeout)
+
+
 def write_config(d, extra=""):
-    with open(os.path.join(SRC, "config", "sim.toml")) as f:
-        base = f.read()
-    base = base.replace('runtime_dir = ""', f'runtime_dir = "{d}/run"')
-    base = base.replace('session_dir = ""', f'session_dir = "{d}/sessions"')
-    base = base.replace("rt_priority = 80", "rt_priority = 0")
-    base = base.replace("[control]\n", "[control]\ntest_hooks = true\n")
-    path = os.path.join(d, "nailforced.toml")
-    with open(path, "w") as f:
-        f.write(base + extra)
-    return path
-
-
-class Client:
-    def __init__(self, path, timeout=15):
-        self.s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        self.s.settimeout(timeout)
-        self.s.connect(path)
-        self.buf = b""
-        self.id = 0
-        self.hello = self.next()
-
-    def next(self):
-        while b"\n" not in self.buf:
-            chunk = self.s.recv(65536)
-            if not chunk:
-                raise EOFError("closed")
-            self.buf += chunk
-        line, self.buf = self.buf.split(b"\n", 1)
-        return json.loads(line)
-
-    def send_raw(self, b):
-        self.s.sendall(b)
-
-    def request(self, **req):
-        self.id += 1
-        req["id"] = self.id
-        self.send_raw((json.dumps(req) + "\n").encode())
-        while True:
-            m = self.next()
-            if m.get("type") in ("reply", "error") and m.get("id") == self.id:
-                return m
-
-    def close(self):
-        self.s.close()
+    # The control thread SCHED_FIFO as on the rig (as root): a starved SCHED_OTHER thread's
+    # long ticks trip the supervisor under a loaded CI box (docs/calibration.md).
+    return nftest.sim_config(SRC, d, extra=extra, fifo=True)
 
 
 class Base(unittest.TestCase):
@@ -187,7 +154,8 @@ class CalibrateTest(Base):
     def test_coarse_run_end_to_end_model_live_and_predictions_track_truth(self):
         self.start()
         t0 = time.time()
-        r = self.cli("calibrate", "--subject", "S00", *COARSE, timeout=150)
+        # With one break (after calibration setpoint 11 of 24): 1 s at the preload.
+        r = self.cli("calibrate", "--subject", "S00", *COARSE, *os.environ.get("NF_BREAKS", "--breaks-every 12 --break 1").split(), timeout=150)
         dur = time.time() - t0
         self.assertEqual(r.returncode, 0, r.stderr + r.stdout)
         self.assertIn("model:", r.stdout)
@@ -201,6 +169,27 @@ class CalibrateTest(Base):
         self.assertGreaterEqual(res["calibration_frames"], 40, res)
         v = res["validation"]
         self.assertGreater(v["n"], 5)
+        # The break: one rest segment, between calibration setpoints 11 and 12, of >= 1 s.
+        rows = self.ticks(st)
+        segs = []  # (phase, index, first t, last t)
+        for row in rows:
+            key = [row["phase"], int(row["index"])]
+            if not segs or segs[-1][:2] != key:
+                segs.append([*key, int(row["t_ns"]), int(row["t_ns"])])
+            segs[-1][3] = int(row["t_ns"])
+        rest = [i for i, sg in enumerate(segs) if sg[0] == "rest"]
+        self.assertEqual(len(rest), 1, [sg[:2] for sg in segs][:60])
+        i = rest[0]
+        self.assertEqual(segs[i - 1][:2], ["calibration", 11])
+        self.assertEqual(segs[i + 1][:2], ["calibration", 12])
+        self.assertGreaterEqual((segs[i][3] - segs[i][2]) * 1e-9, 1.0)
+        # The report's force tracking, from the same tick log.
+        with open(os.path.join(res["report"][:-len("index.html")], "tracking.json")) as f:
+            tr = json.load(f)
+        self.assertEqual(tr["setpoints"], 30, tr)
+        self.assertTrue(tr["on_true_force"])
+        for png in ("tracking.png", "tracking_zoom.png", "setpoints.png"):
+            self.assertTrue(os.path.exists(os.path.join(os.path.dirname(res["report"]), png)), png)
         # Live: the daemon now predicts with the fitted model.
         c = Client(self.data)
         s = c.request(cmd="status")["status"]
@@ -215,6 +204,12 @@ class CalibrateTest(Base):
                 err[k].append(m["force"][k] - m["sim_truth"][k])
         c.close()
         rms = [math.sqrt(sum(e * e for e in a) / len(a)) for a in err]
+        def fig(v, k):
+            return "-" if v is None else f"{k * v:.1f}"
+        print(f"\ntracking over {tr['setpoints']} setpoints: settling median {fig(tr['settling_median_s'], 1e3)} / max "
+              f"{fig(tr['settling_max_s'], 1e3)} ms, overshoot median {fig(tr['overshoot_median'], 100)} / max "
+              f"{fig(tr['overshoot_max'], 100)} %, hold RMS median {fig(tr['hold_rms_median_n'], 1e3)} / max "
+              f"{fig(tr['hold_rms_max_n'], 1e3)} mN, unsettled {tr['unsettled']}", file=sys.stderr)
         print(f"\ncoarse calibration: {dur:.1f} s wall ({st['setpoints']} setpoints, hold RMS "
               f"{st['hold_rms_n']:.3f} N vs sensor, {st['truth_rms_n']:.3f} N vs truth); held-out "
               f"rms fx {v['rms_fx']:.3f} fy {v['rms_fy']:.3f} fz {v['rms_fz']:.3f} N; live vs sim truth "

@@ -22,108 +22,18 @@ NAILFORCED, NAILFORCE, MODEL, C_CLIENT, SRC = sys.argv[1:6]
 del sys.argv[1:6]
 
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import nftest  # noqa: E402
+from nftest import Client  # noqa: E402,F401
+
+
 def write_config(d, model=MODEL, extra=""):
-    with open(os.path.join(SRC, "config", "sim.toml")) as f:
-        base = f.read()
-    base = base.replace('runtime_dir = ""', f'runtime_dir = "{d}/run"')
-    base = base.replace('session_dir = ""', f'session_dir = "{d}/sessions"')
-    base = base.replace('model = ""', f'model = "{model}"')
-    base = base.replace("rt_priority = 80", "rt_priority = 0")
-    base = base.replace("[control]\n", "[control]\ntest_hooks = true\n")
-    path = os.path.join(d, "nailforced.toml")
-    with open(path, "w") as f:
-        f.write(base + extra)
-    return path
+    return nftest.sim_config(SRC, d, model=model, extra=extra)
 
 
-class Client:
-    def __init__(self, path, timeout=10):
-        self.s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        self.s.settimeout(timeout)
-        self.s.connect(path)
-        self.buf = b""
-        self.id = 0
-        self.hello = self.next()
-        assert self.hello["type"] == "hello", self.hello
-
-    def next_raw(self):
-        while b"\n" not in self.buf:
-            chunk = self.s.recv(65536)
-            if not chunk:
-                raise EOFError("closed")
-            self.buf += chunk
-        line, self.buf = self.buf.split(b"\n", 1)
-        return line
-
-    def next(self):
-        return json.loads(self.next_raw())
-
-    def send_raw(self, b):
-        self.s.sendall(b)
-
-    def request(self, **req):
-        self.id += 1
-        req["id"] = self.id
-        self.send_raw((json.dumps(req) + "\n").encode())
-        return self.wait_id(self.id)
-
-    def wait_id(self, id_, types=("reply", "error")):
-        while True:
-            m = self.next()
-            if m.get("type") in types and m.get("id") == id_:
-                return m
-
-    def wait_type(self, t):
-        while True:
-            m = self.next()
-            if m.get("type") == t:
-                return m
-
-    def close(self):
-        self.s.close()
-
-
-class Daemon:
+class Daemon(nftest.Daemon):
     def __init__(self, d, config, env=None):
-        self.d = d
-        e = dict(os.environ)
-        e.update(env or {})
-        self.log = open(os.path.join(d, "daemon.log"), "w+")
-        self.p = subprocess.Popen([NAILFORCED, "--config", config], env=e, stderr=self.log, stdout=self.log)
-        self.data = os.path.join(d, "run", "data.sock")
-        self.control = os.path.join(d, "run", "control.sock")
-
-    def wait_streaming(self, timeout=20):
-        t0 = time.time()
-        while time.time() - t0 < timeout:
-            if self.p.poll() is not None:
-                raise AssertionError("nailforced exited: " + self.logtext())
-            try:
-                c = Client(self.data)
-                st = c.request(cmd="status")["status"]
-                c.close()
-                if st["state"] == "streaming" and st["estimator"]["predicted"] > 0:
-                    return st
-            except (FileNotFoundError, ConnectionRefusedError, socket.timeout):
-                pass
-            time.sleep(0.1)
-        raise AssertionError("not streaming: " + self.logtext())
-
-    def logtext(self):
-        self.log.flush()
-        with open(self.log.name) as f:
-            return f.read()
-
-    def stop(self):
-        if self.p.poll() is None:
-            self.p.send_signal(signal.SIGTERM)
-            try:
-                return self.p.wait(15)
-            except subprocess.TimeoutExpired:
-                self.p.kill()
-                self.p.wait()
-                raise AssertionError("nailforced did not stop on SIGTERM")
-        return self.p.returncode
+        super().__init__(NAILFORCED, d, config, env)
 
 
 class Base(unittest.TestCase):
@@ -274,6 +184,56 @@ class ClientsTest(Base):
         for c in clients:
             c.close()
         stalled.close()
+        self.assertEqual(dm.stop(), 0)
+
+    def test_64_clients_at_30fps_no_gaps(self):
+        # max_clients (64) readers on the data socket, read through one selector; the
+        # status comes from the control socket (the data socket is full).
+        import selectors
+        dm = self.start()
+        dm.wait_streaming()
+        clients = [Client(dm.data) for _ in range(64)]
+        for c in clients:
+            self.assertEqual(c.request(cmd="subscribe", topics=["predictions"])["type"], "reply")
+        extra = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        extra.settimeout(5)
+        extra.connect(dm.data)  # the 65th: refused with a reason
+        self.assertEqual(json.loads(extra.recv(4096).split(b"\n")[0])["code"], "too_many_clients")
+        extra.close()
+        sel = selectors.DefaultSelector()
+        for i, c in enumerate(clients):
+            c.s.setblocking(False)
+            sel.register(c.s, selectors.EVENT_READ, i)
+        seqs = [[] for _ in clients]
+        lat = []
+        t_end = time.time() + 4.0
+        while time.time() < t_end:
+            for key, _ in sel.select(0.1):
+                c = clients[key.data]
+                try:
+                    c.buf += c.s.recv(1 << 20)
+                except BlockingIOError:
+                    continue
+                *lines, c.buf = c.buf.split(b"\n")
+                for line in lines:
+                    m = json.loads(line)
+                    self.assertNotEqual(m["type"], "dropped", "a reading client lost messages")
+                    if m["type"] == "prediction":
+                        seqs[key.data].append(m["seq"])
+                        lat.append(time.clock_gettime_ns(time.CLOCK_MONOTONIC) - m["frame_t_ns"])
+        for s in seqs:
+            self.assertGreaterEqual(len(s), 90, "fewer than 90 of ~120 frames in 4 s")
+            self.assertEqual(s, list(range(s[0], s[0] + len(s))), "gap in seq for a reading client")
+        ctl = Client(dm.control)
+        st = ctl.request(cmd="status")["status"]
+        self.assertEqual(st["clients"]["data"], 64, st["clients"])
+        self.assertEqual(st["clients"]["dropped_messages"], 0, st["clients"])
+        lat.sort()
+        print(f"\n64 clients: {len(lat)} predictions received, none lost; latency (Python reader included) "
+              f"median {lat[len(lat)//2]/1e6:.2f} ms p99 {lat[int(.99*len(lat))]/1e6:.2f} ms", file=sys.stderr)
+        for c in clients:
+            c.close()
+        ctl.close()
         self.assertEqual(dm.stop(), 0)
 
     def test_malformed_input_every_kind(self):
@@ -455,6 +415,36 @@ print(n)
             self.assertLess(time.time() - t0, 5)
         self.assertEqual(len(m["cov"]), 9)
         self.assertIsNotNone(m["model_id"])
+        self.assertEqual(dm.stop(), 0)
+
+    def test_a_model_file_that_crashes_libhdf5_is_refused_and_the_daemon_lives(self):
+        # tests/fuzz/known-libhdf5: a damaged file on which libhdf5 1.10.8 itself segfaults.
+        crash_dir = os.path.join(SRC, "tests", "fuzz", "known-libhdf5", "model_file")
+        bad = os.path.join(crash_dir, sorted(os.listdir(crash_dir))[0])
+        dm = self.start()
+        dm.wait_streaming()
+        c = Client(dm.control)
+        before = c.hello["model"]["id"]
+        e = c.request(cmd="model_load", path=bad)
+        self.assertEqual(e["type"], "error", e)
+        self.assertIn(bad, e["message"])
+        self.assertIn("crashed", e["message"])
+        # The daemon is alive, streams, and predicts with the model it had.
+        st = c.request(cmd="status")["status"]
+        self.assertEqual(st["state"], "streaming")
+        self.assertEqual(st["model"]["id"], before)
+        c.request(cmd="subscribe", topics=["predictions"])
+        m = c.wait_type("prediction")
+        self.assertEqual(m["model_id"], before)
+        # A truncated copy of a good model: refused by our reader, message relayed.
+        trunc = os.path.join(self.d, "truncated.h5")
+        with open(MODEL, "rb") as f, open(trunc, "wb") as g:
+            g.write(f.read()[:4096])
+        e = c.request(cmd="model_load", path=trunc)
+        self.assertEqual(e["type"], "error", e)
+        self.assertIn(trunc, e["message"])
+        self.assertIsNone(dm.p.poll())
+        c.close()
         self.assertEqual(dm.stop(), 0)
 
     def test_disk_full_stops_recording_not_prediction(self):

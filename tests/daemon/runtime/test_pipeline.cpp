@@ -7,9 +7,11 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
+#include <random>
 #include <string>
 #include <thread>
 #include <vector>
@@ -23,6 +25,9 @@
 #include "daemon/runtime/server.h"
 #include "drivers/clock.h"
 #include "drivers/force/force_sensor.h"
+#include "estimator/direction/classifier.h"
+#include "estimator/linear_model.h"
+#include "tools/phantom/phantom.h"
 
 namespace nf::rt {
 namespace {
@@ -167,6 +172,201 @@ TEST(EstimatorPairing, AnIncompleteFrameIsPairedButNotPredicted) {
   EXPECT_TRUE(res.paired.covered);
   EXPECT_EQ(res.flags & kFlagFrameOk, 0u);
   EXPECT_EQ(res.frame_id, 7u);
+}
+
+// A model fitted on registered phantom frames (P04, random forces), with or without an
+// impossible intensity gate (every pixel outside its calibrated range).
+std::shared_ptr<const LoadedModel> phantom_model(bool gated, cv::Mat& frame) {
+  const phantom::Renderer ren(phantom::make_subject(4), cv::Size(320, 240));
+  std::mt19937_64 g(7);
+  std::uniform_real_distribution<double> u(0, 1);
+  auto m = std::make_shared<LoadedModel>();
+  Registrar reg(m->file.registration);
+  const int n = m->file.registration.rows * m->file.registration.cols, k = 60;
+  Eigen::MatrixXd P(k, n), F(k, 3);
+  Eigen::VectorXd x(n);
+  for (int i = 0; i < k; ++i) {
+    const Eigen::Vector3d f(2 * u(g) - 1, 2 * u(g) - 1, 1 + 5 * u(g));
+    const cv::Mat img = ren.render(f, {}, 0.1 * i, 1.0, g);
+    EXPECT_TRUE(reg.run(img, x).ok);
+    P.row(i) = x.transpose();
+    F.row(i) = f.transpose();
+  }
+  frame = ren.render({0, 0, 3}, {}, 9.0, 1.0, g);
+  m->file.model = fit_linear(P, F, m->file.registration.rows, m->file.registration.cols, FitOptions{});
+  if (gated) m->file.model.gate = Eigen::MatrixXd::Constant(n, 2, 2.0);  // intensities are in [0, 1]
+  m->file.method = "test";
+  m->id = gated ? "gated" : "plain";
+  m->fz_lo_n = 1, m->fz_hi_n = 6;
+  m->predictor = std::make_unique<Predictor>(m->file.model);
+  return m;
+}
+
+TEST(EstimatorModel, ARangeGatedFrameHasNoForceAndSaysWhy) {
+  cv::Mat image;
+  for (bool gated : {false, true}) {
+    EstimatorRig r;
+    r.model.set(phantom_model(gated, image));
+    r.samples(9 * kSec, 11 * kSec);
+    camera::Frame f;
+    f.frame_id = 1;
+    f.mid_exposure_t_ns = 10 * kSec;
+    f.exposure_us = 8000;
+    f.status = camera::FrameStatus::kOk;
+    f.image = image;
+    const FrameResult res = r.est.process(f);
+    EXPECT_NE(res.flags & kFlagRegistered, 0u) << res.failure;
+    EXPECT_EQ(res.model_id, gated ? "gated" : "plain");
+    if (gated) {
+      EXPECT_EQ(res.flags & kFlagUsable, 0u);
+      EXPECT_FALSE(res.predicted());
+      EXPECT_NE(res.failure.find("outside the model's calibrated range"), std::string::npos) << res.failure;
+      EXPECT_TRUE(std::isnan(res.force[2]));
+      EXPECT_EQ(r.est.predicted(), 0u);
+    } else {
+      EXPECT_NE(res.flags & kFlagUsable, 0u);
+      EXPECT_TRUE(res.predicted());
+      EXPECT_EQ(res.failure, "");
+      EXPECT_TRUE(std::isfinite(res.force[2]));
+      EXPECT_EQ(r.est.predicted(), 1u);
+    }
+    EXPECT_FALSE(res.direction.present);  // no atlas
+  }
+}
+
+// A direction atlas (N = 20) trained on one phantom subject's registered frames of the six
+// classes, its rest frame and one frame of each class in a new pose.
+struct DirectionFixture {
+  cv::Mat rest, press;
+  std::shared_ptr<const direction::Atlas> atlas;
+};
+const DirectionFixture& direction_fixture() {
+  static const DirectionFixture fx = [] {
+    DirectionFixture d;
+    const phantom::Renderer ren(phantom::make_subject(4), cv::Size(320, 240));
+    std::mt19937_64 g(41);
+    std::normal_distribution<double> z;
+    auto force = [&](int c) -> Eigen::Vector3d {
+      const double a = 2.5 + 0.3 * z(g), b = 2.5 + 0.3 * z(g);
+      switch (c) {
+        case 0: return {a, 0, b};
+        case 1: return {-a, 0, b};
+        case 2: return {0, a, b};
+        case 3: return {0, -a, b};
+        case 4: return {0, 0, a + 1.5};
+        default: return {0, 0, 0.1};
+      }
+    };
+    d.rest = ren.render({0, 0, 0.1}, {}, 0, 1.0, g);
+    direction::FeatureSettings fs;
+    fs.resolution = 20;
+    const direction::RegistrationConfig rc;
+    const direction::SubjectRegistration sr(d.rest, rc);
+    direction::RegistrationScratch scratch(sr.config().view);
+    std::vector<Eigen::VectorXd> rows;
+    std::vector<int> labels;
+    for (int i = 0; i < 72; ++i) {
+      phantom::Pose p;
+      p.angle_deg = 4 * z(g), p.dx = 0.02 * z(g), p.dy = 0.02 * z(g);
+      const cv::Mat img = ren.render(force(i % 6), p, 0.1 * i, 1.0, g);
+      cv::Mat canvas;
+      if (!sr.register_frame(img, canvas, scratch).ok) continue;
+      rows.push_back(direction::features(canvas, sr.reference_canvas(), fs));
+      labels.push_back(i % 6);
+    }
+    Eigen::MatrixXd X(Eigen::Index(rows.size()), rows[0].size());
+    for (size_t i = 0; i < rows.size(); ++i) X.row(Eigen::Index(i)) = rows[i].transpose();
+    d.atlas = std::make_shared<const direction::Atlas>(
+        direction::train_atlas(X, labels, std::vector<std::string>(rows.size(), "P04"), rc, fs));
+    d.press = ren.render({0, 0, 4.5}, {}, 20.0, 1.0, g);
+    return d;
+  }();
+  return fx;
+}
+
+TEST(EstimatorDirection, TheReferenceIsAFrameAtRestAndTheLabelIsDebounced) {
+  const DirectionFixture& fx = direction_fixture();
+  EstimatorRig r;
+  // Force samples every 2 ms: 3 N pressed until 10.5 s, then 0.1 N.
+  for (int64_t t = 9 * kSec; t <= 12 * kSec; t += 2 * kMs) {
+    ForceSample s;
+    s.t_ns = t;
+    s.w = {0, 0, t < 10 * kSec + 500 * kMs ? 3.0 : 0.1, 0, 0, 0};
+    ASSERT_TRUE(r.ring.push(s));
+  }
+  int64_t mid = 10 * kSec;
+  auto frame = [&](const cv::Mat& img) {
+    camera::Frame f;
+    f.frame_id = ++r.id;
+    f.mid_exposure_t_ns = mid;
+    mid += 33 * kMs;
+    f.exposure_us = 8000;
+    f.status = camera::FrameStatus::kOk;
+    f.image = img;
+    return r.est.process(f);
+  };
+  std::vector<std::string> errors;
+  std::vector<nlohmann::json> infos;
+  auto done = [&](const std::string& e, const nlohmann::json& i) { errors.push_back(e), infos.push_back(i); };
+
+  // No atlas: the request fails at the next frame.
+  ASSERT_TRUE(r.est.request_reference("P04", done));
+  EXPECT_FALSE(frame(fx.rest).direction.present);
+  ASSERT_EQ(errors.size(), 1u);
+  EXPECT_NE(errors[0].find("no direction atlas"), std::string::npos) << errors[0];
+
+  r.est.set_atlas(fx.atlas);
+  ASSERT_TRUE(r.est.request_reference("P04", done));
+  EXPECT_FALSE(r.est.request_reference("P04", done));  // one at a time
+  // Pressed (3 N measured): not taken, even though the frame shows a finger.
+  for (int i = 0; i < 5; ++i) EXPECT_FALSE(frame(fx.rest).direction.present);
+  EXPECT_EQ(errors.size(), 1u);
+  while (mid < 10 * kSec + 520 * kMs) frame(fx.rest);
+  ASSERT_EQ(errors.size(), 1u);
+  // At rest: the next frame is the reference, and is classified at once.
+  const FrameResult first = frame(fx.rest);
+  ASSERT_EQ(errors.size(), 2u);
+  EXPECT_EQ(errors[1], "");
+  EXPECT_EQ(infos[1]["frame_id"], first.frame_id);
+  EXPECT_EQ(infos[1]["subject"], "P04");
+  EXPECT_TRUE(infos[1]["own_layer"]);
+  EXPECT_NEAR(infos[1]["measured_force"][2].get<double>(), 0.1, 1e-9);
+  ASSERT_TRUE(first.direction.present);
+  ASSERT_TRUE(first.direction.ok) << first.direction.failure;
+  EXPECT_EQ(first.direction.label, 5);  // zero
+  double sum = 0;
+  for (double p : first.direction.probabilities) sum += p;
+  EXPECT_NEAR(sum, 1.0, 1e-9);
+  EXPECT_FALSE(first.direction.changed);
+  EXPECT_EQ(first.direction.decided, -1);
+  // Same label on 3 consecutive frames decides it; a change needs 3 again.
+  EXPECT_FALSE(frame(fx.rest).direction.changed);
+  const FrameResult third = frame(fx.rest);
+  EXPECT_TRUE(third.direction.changed);
+  EXPECT_EQ(third.direction.decided, 5);
+  EXPECT_FALSE(frame(fx.rest).direction.changed);
+  std::vector<FrameResult> pressed;
+  for (int i = 0; i < 3; ++i) pressed.push_back(frame(fx.press));
+  EXPECT_EQ(pressed[0].direction.label, 4);  // -fz
+  EXPECT_EQ(pressed[0].direction.decided, 5);
+  EXPECT_FALSE(pressed[1].direction.changed);
+  EXPECT_TRUE(pressed[2].direction.changed);
+  EXPECT_EQ(pressed[2].direction.decided, 4);
+  // An incomplete frame is not classified and breaks the run.
+  camera::Frame bad;
+  bad.frame_id = ++r.id;
+  bad.mid_exposure_t_ns = mid;
+  bad.status = camera::FrameStatus::kIncomplete;
+  const FrameResult b = r.est.process(bad);
+  EXPECT_TRUE(b.direction.present);
+  EXPECT_FALSE(b.direction.ok);
+  EXPECT_EQ(b.direction.failure, "frame incomplete");
+  EXPECT_EQ(b.direction.decided, 4);
+  // A new atlas keeps the reference taken.
+  r.est.set_atlas(fx.atlas);
+  EXPECT_TRUE(frame(fx.rest).direction.ok);
+  r.est.set_atlas(nullptr);
+  EXPECT_FALSE(frame(fx.rest).direction.present);
 }
 
 // ---------------------------------------------------------------- control loop

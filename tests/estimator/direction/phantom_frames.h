@@ -1,8 +1,7 @@
 #pragma once
 // Phantom frames with their truth for the direction tests (seeded, deterministic).
-#include <random>
-
 #include <opencv2/imgproc.hpp>
+#include <random>
 
 #include "tools/phantom/phantom.h"
 
@@ -14,12 +13,18 @@ inline Eigen::Vector3d class_force(int c, std::mt19937_64& g) {
   std::uniform_real_distribution<double> mag(2.0, 3.0), press(3.0, 5.0), rest(0.05, 0.45);
   std::normal_distribution<double> z(0, 0.15);
   switch (c) {
-    case 0: return {mag(g), z(g), mag(g)};
-    case 1: return {-mag(g), z(g), mag(g)};
-    case 2: return {z(g), mag(g), mag(g)};
-    case 3: return {z(g), -mag(g), mag(g)};
-    case 4: return {z(g), z(g), press(g)};
-    default: return {0.3 * z(g), 0.3 * z(g), rest(g)};
+    case 0:
+      return {mag(g), z(g), mag(g)};
+    case 1:
+      return {-mag(g), z(g), mag(g)};
+    case 2:
+      return {z(g), mag(g), mag(g)};
+    case 3:
+      return {z(g), -mag(g), mag(g)};
+    case 4:
+      return {z(g), z(g), press(g)};
+    default:
+      return {0.3 * z(g), 0.3 * z(g), rest(g)};
   }
 }
 

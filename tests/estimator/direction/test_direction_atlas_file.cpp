@@ -133,7 +133,8 @@ TEST(AtlasFile, NamesTheFieldValueAndExpectationOfDamage) {
   };
   auto expect_all = [](const std::pair<std::string, std::string>& r, std::vector<std::string> parts) {
     parts.push_back(r.first);
-    for (const auto& s : parts) EXPECT_NE(r.second.find(s), std::string::npos) << "'" << s << "' missing from: " << r.second;
+    for (const auto& s : parts)
+      EXPECT_NE(r.second.find(s), std::string::npos) << "'" << s << "' missing from: " << r.second;
   };
   expect_all(damaged("version", [](Writable& w) { h5::set_attr(w.f, "format_version", int64_t{2}); }),
              {"format_version", "2", "expected 1"});
@@ -142,23 +143,29 @@ TEST(AtlasFile, NamesTheFieldValueAndExpectationOfDamage) {
   // A resolution that disagrees with the projections' size.
   expect_all(damaged("resolution_size", [](Writable& w) { h5::set_attr(w.f, "resolution", int64_t{7}); }),
              {"/layer1/mean", "36×1", "expected 49×1", "resolution 7×7"});
-  expect_all(damaged("covariance", [](Writable& w) { w.replace_matrix("layer1/covariances", Eigen::MatrixXd::Zero(6, 25)); }),
-             {"/layer1/covariances", "positive definite"});
-  expect_all(damaged("nan", [](Writable& w) {
-               Eigen::MatrixXd m = Eigen::MatrixXd::Ones(36, 5);
-               m(3, 2) = NAN;
-               w.replace_matrix("layer1/W", m);
-             }),
+  expect_all(
+      damaged("covariance", [](Writable& w) { w.replace_matrix("layer1/covariances", Eigen::MatrixXd::Zero(6, 25)); }),
+      {"/layer1/covariances", "positive definite"});
+  expect_all(damaged("nan",
+                     [](Writable& w) {
+                       Eigen::MatrixXd m = Eigen::MatrixXd::Ones(36, 5);
+                       m(3, 2) = NAN;
+                       w.replace_matrix("layer1/W", m);
+                     }),
              {"/layer1/W", "non-finite", "expected finite"});
-  expect_all(damaged("classes", [](Writable& w) {
-               H5Ldelete(w.f, "classes", H5P_DEFAULT);
-               h5::write_vector(w.f, "classes", std::vector<std::string>{"up", "down", "left", "right", "press", "zero"});
-             }),
-             {"/classes", "'up down left right press zero'", "'+fx -fx +fy -fy -fz zero'"});
-  expect_all(damaged("settings", [](Writable& w) {
-               h5::Handle g(H5Gopen2(w.f, "registration", H5P_DEFAULT), H5Gclose);
-               h5::set_attr(g, "window_px", int64_t{4});
-             }),
+  expect_all(
+      damaged(
+          "classes",
+          [](Writable& w) {
+            H5Ldelete(w.f, "classes", H5P_DEFAULT);
+            h5::write_vector(w.f, "classes", std::vector<std::string>{"up", "down", "left", "right", "press", "zero"});
+          }),
+      {"/classes", "'up down left right press zero'", "'+fx -fx +fy -fy -fz zero'"});
+  expect_all(damaged("settings",
+                     [](Writable& w) {
+                       h5::Handle g(H5Gopen2(w.f, "registration", H5P_DEFAULT), H5Gclose);
+                       h5::set_attr(g, "window_px", int64_t{4});
+                     }),
              {"/registration", "window_px", "odd, 5..41"});
 }
 

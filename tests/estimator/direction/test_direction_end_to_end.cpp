@@ -4,7 +4,9 @@
 // and the held-out subject classified frame by frame through the live classifier.
 #include <gtest/gtest.h>
 
+#include <atomic>
 #include <memory>
+#include <thread>
 
 #include "estimator/direction/classifier.h"
 #include "estimator/direction/evaluation.h"
@@ -24,7 +26,7 @@ struct Recording {
   size_t total = 0;  // frames recorded (registered or not)
 };
 
-Recording record(int subject, bool test) {
+Recording record(int subject, bool test, std::unique_ptr<phantom::Renderer>& ren) {
   phantom::SessionOptions o;
   o.directions = true;
   o.subject = subject;
@@ -33,22 +35,33 @@ Recording record(int subject, bool test) {
   o.recordings = test ? 5 : 4;
   o.frames_per_class = test ? 1 : 2;
   const phantom::Session s = phantom::simulate(o);
-  const phantom::Renderer ren(s.subject, o.size);
+  if (!ren) ren = std::make_unique<phantom::Renderer>(s.subject, o.size);  // one per subject
   Recording r;
   r.subject = s.subject.id;
   size_t ref = 0;
   for (size_t k = 0; k < s.frames.size(); ++k)
     if (s.frames[k].force.norm() < s.frames[ref].force.norm()) ref = k;
-  r.reference_frame = phantom::render_frame(ren, s, ref, o);
+  r.reference_frame = phantom::render_frame(*ren, s, ref, o);
   const SubjectRegistration sr(r.reference_frame, RegistrationConfig{});
   r.reference_canvas = sr.reference_canvas();
-  RegistrationScratch scratch(sr.config().view);
   r.total = s.frames.size();
+  // Two threads; every frame's result is independent of the others (deterministic).
+  std::vector<cv::Mat> img(s.frames.size()), canvas(s.frames.size());
+  std::atomic<size_t> next{0};
+  auto work = [&] {
+    RegistrationScratch scratch(sr.config().view);
+    for (size_t k = next++; k < s.frames.size(); k = next++) {
+      img[k] = phantom::render_frame(*ren, s, k, o);
+      if (!sr.register_frame(img[k], canvas[k], scratch).ok) canvas[k].release();
+    }
+  };
+  std::thread helper(work);
+  work();
+  helper.join();
   for (size_t k = 0; k < s.frames.size(); ++k) {
-    cv::Mat img = phantom::render_frame(ren, s, k, o), canvas;
-    if (!sr.register_frame(img, canvas, scratch).ok) continue;
-    r.frames.push_back(img);
-    r.canvases.push_back(canvas);
+    if (canvas[k].empty()) continue;
+    r.frames.push_back(img[k]);
+    r.canvases.push_back(canvas[k]);
     r.labels.push_back(s.frames[k].label);
   }
   return r;
@@ -57,7 +70,11 @@ Recording record(int subject, bool test) {
 class DirectionEndToEnd : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
-    for (int i = 0; i < kSubjects; ++i) train_.push_back(record(i, false)), test_.push_back(record(i, true));
+    for (int i = 0; i < kSubjects; ++i) {
+      std::unique_ptr<phantom::Renderer> ren;
+      train_.push_back(record(i, false, ren));
+      test_.push_back(record(i, true, ren));
+    }
   }
   static void TearDownTestSuite() { train_.clear(), test_.clear(); }
 
@@ -88,7 +105,7 @@ TEST_F(DirectionEndToEnd, LeaveOneSubjectOutAndLiveClassification) {
   {
     SCOPED_TRACE("leave one subject out");
     // Seven subjects in each atlas (the goal's 15 does better: docs/direction.md); the
-    // floor is far above chance (1/6) and below what the method reaches (88 %), so it
+    // floor is far above chance (1/6) and below what the method reaches (90 %), so it
     // fails when a stage breaks, not when a figure moves.
     for (const auto* set : {&train_, &test_}) {
       for (const Recording& r : *set) {
@@ -107,7 +124,7 @@ TEST_F(DirectionEndToEnd, LeaveOneSubjectOutAndLiveClassification) {
     }
     const Scores& s = ev.overall();
     EXPECT_GE(s.all.n, int64_t(0.95 * kSubjects * 30));
-    EXPECT_GE(s.all.rate(), 0.75) << ev.tables("leave one subject out");
+    EXPECT_GE(s.all.rate(), 0.80) << ev.tables("leave one subject out");
     EXPECT_GE(s.press.rate(), 0.97);
     EXPECT_GE(s.per_class[kZero].rate(), 0.95);
   }

@@ -2,14 +2,13 @@
 // against analytic answers on synthetic data (seeded).
 #include <gtest/gtest.h>
 
-#include <cmath>
-#include <numbers>
-#include <random>
-
 #include <Eigen/Cholesky>
 #include <Eigen/LU>
 #include <Eigen/QR>
 #include <Eigen/SVD>
+#include <cmath>
+#include <numbers>
+#include <random>
 
 #include "estimator/direction/bayes.h"
 #include "estimator/direction/bspline.h"
@@ -40,8 +39,10 @@ void gaussian_classes(const std::vector<Eigen::VectorXd>& mu, const Eigen::Matri
 
 // Cosines of the principal angles between the column spaces of A and B.
 Eigen::VectorXd principal_cosines(const Eigen::MatrixXd& A, const Eigen::MatrixXd& B) {
-  const Eigen::MatrixXd Qa = Eigen::HouseholderQR<Eigen::MatrixXd>(A).householderQ() * Eigen::MatrixXd::Identity(A.rows(), A.cols());
-  const Eigen::MatrixXd Qb = Eigen::HouseholderQR<Eigen::MatrixXd>(B).householderQ() * Eigen::MatrixXd::Identity(B.rows(), B.cols());
+  const Eigen::MatrixXd Qa =
+      Eigen::HouseholderQR<Eigen::MatrixXd>(A).householderQ() * Eigen::MatrixXd::Identity(A.rows(), A.cols());
+  const Eigen::MatrixXd Qb =
+      Eigen::HouseholderQR<Eigen::MatrixXd>(B).householderQ() * Eigen::MatrixXd::Identity(B.rows(), B.cols());
   return Eigen::JacobiSVD<Eigen::MatrixXd>(Qa.transpose() * Qb).singularValues();
 }
 
@@ -111,11 +112,11 @@ TEST(PcaLda, SixClassesSpanTheMeanDifferencesInHighDimensionsThroughPca) {
 
 TEST(PcaLda, RejectsBadInput) {
   Eigen::MatrixXd X = Eigen::MatrixXd::Random(10, 3);
-  EXPECT_THROW(fit_pca_lda(X, {0, 0, 0, 0, 0, 1, 1, 1, 1}, 2), Error);          // label count
-  EXPECT_THROW(fit_pca_lda(X, {0, 0, 0, 0, 0, 0, 0, 0, 0, 1}, 2), Error);       // class with one vector
-  EXPECT_THROW(fit_pca_lda(X, {0, 0, 0, 0, 0, 1, 1, 1, 1, 7}, 2), Error);       // label out of range
+  EXPECT_THROW(fit_pca_lda(X, {0, 0, 0, 0, 0, 1, 1, 1, 1}, 2), Error);     // label count
+  EXPECT_THROW(fit_pca_lda(X, {0, 0, 0, 0, 0, 0, 0, 0, 0, 1}, 2), Error);  // class with one vector
+  EXPECT_THROW(fit_pca_lda(X, {0, 0, 0, 0, 0, 1, 1, 1, 1, 7}, 2), Error);  // label out of range
   X(3, 1) = NAN;
-  EXPECT_THROW(fit_pca_lda(X, {0, 0, 0, 0, 0, 1, 1, 1, 1, 1}, 2), Error);       // non-finite
+  EXPECT_THROW(fit_pca_lda(X, {0, 0, 0, 0, 0, 1, 1, 1, 1, 1}, 2), Error);  // non-finite
 }
 
 TEST(GaussianBayes, DiscriminantIsTheLogDensity) {
@@ -242,9 +243,9 @@ TEST(DirectionLabels, ForcesAreNamedBy000sThresholds) {
   EXPECT_EQ(label_from_force({0.1, 1.6, 2.5}), kPlusFy);
   EXPECT_EQ(label_from_force({0.1, -2.6, 2.5}), kMinusFy);
   EXPECT_EQ(label_from_force({0.2, -0.3, 4.0}), kMinusFz);
-  EXPECT_FALSE(label_from_force({0.2, 0.3, 1.0}).has_value());   // a press below 1.5 N
-  EXPECT_FALSE(label_from_force({1.8, 1.7, 3.0}).has_value());   // diagonal shear
-  EXPECT_FALSE(label_from_force({1.4, 0.0, 3.0}) == kPlusFx);    // shear below 1.5 N
+  EXPECT_FALSE(label_from_force({0.2, 0.3, 1.0}).has_value());  // a press below 1.5 N
+  EXPECT_FALSE(label_from_force({1.8, 1.7, 3.0}).has_value());  // diagonal shear
+  EXPECT_FALSE(label_from_force({1.4, 0.0, 3.0}) == kPlusFx);   // shear below 1.5 N
   EXPECT_EQ(parse_class("-fz"), kMinusFz);
   EXPECT_FALSE(parse_class("fz").has_value());
 }

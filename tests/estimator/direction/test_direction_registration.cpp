@@ -66,7 +66,8 @@ TEST(InterfingerRegistration, ElasticWarpPutsTheNailOnTheAtlasDisk) {
     for (int k = 0; k < 36; ++k) {
       const double th = 2 * CV_PI * k / 36;
       const cv::Point2d a = c + (shape.nail_radius - 1) * cv::Point2d(std::cos(th), -std::sin(th));
-      const cv::Mat one = (cv::Mat_<cv::Vec2f>(1, 1) << cv::Vec2f(float(a.x * shape.scale - 0.5), float(a.y * shape.scale - 0.5)));
+      const cv::Mat one =
+          (cv::Mat_<cv::Vec2f>(1, 1) << cv::Vec2f(float(a.x * shape.scale - 0.5), float(a.y * shape.scale - 0.5)));
       cv::Mat at;
       cv::remap(sr.warp().map, at, one, cv::noArray(), cv::INTER_LINEAR);
       const cv::Point2d q(at.at<cv::Vec2f>(0)[0], at.at<cv::Vec2f>(0)[1]);
@@ -96,7 +97,8 @@ TEST(IntrafingerRegistration, AlignsFramesInOtherPosesAndDirections) {
     for (int rep = 0; rep < 2; ++rep) {
       const phantom::Pose pose = random_pose(g, 1.5);
       cv::Mat canvas;
-      const FrameRegistration r = sr.register_frame(render(ren, class_force(c, g), pose, 400 + 10 * c + rep), canvas, scratch);
+      const FrameRegistration r =
+          sr.register_frame(render(ren, class_force(c, g), pose, 400 + 10 * c + rep), canvas, scratch);
       ASSERT_TRUE(r.ok) << r.failure;
       EXPECT_EQ(canvas.size(), sr.config().shape.canvas());
       const cv::Mat nail = true_nail(ren, pose);
