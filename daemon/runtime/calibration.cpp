@@ -86,6 +86,7 @@ CalibrationConfig parse_calibration_config(const toml::table& root) {
   c.tare_samples = int(tb.integer("tare_samples", c.tare_samples, 1, 100000));
   c.sensor_fresh_ms = tb.number("sensor_fresh_ms", c.sensor_fresh_ms, 1, 10000);
   c.min_registered = tb.number("min_registered", c.min_registered, 0, 1);
+  c.camera_timeout_ms = tb.number("camera_timeout_ms", c.camera_timeout_ms, 0, 60000);
   c.report = tb.boolean("report", c.report);
   tb.finish();
   return c;
@@ -743,6 +744,10 @@ void Calibrator::worker(std::shared_ptr<Run> run) {
       });
       persist(false);
     };
+    // Camera watch: the run needs its frames; a camera that stops delivering stops the run.
+    uint64_t frames_seen = env_.frames_processed();
+    int64_t frames_changed_t = clock.now_ns();
+    std::string camera_lost;
     while (!landed) {
       bool any = false;
       // The landing tick is pushed before the state leaves running: seen now, it is in the ring.
@@ -823,6 +828,19 @@ void Calibrator::worker(std::shared_ptr<Run> run) {
         env_.broadcast(s);
       }
       if (abort_ && now - t_start > 0) path_.request_stop();
+      if (const uint64_t fp = env_.frames_processed(); fp != frames_seen) {
+        frames_seen = fp;
+        frames_changed_t = now;
+      } else if (cfg_.camera_timeout_ms > 0 && camera_lost.empty() && !latched_seen &&
+                 double(now - frames_changed_t) > 1e6 * cfg_.camera_timeout_ms) {
+        char d[200];
+        std::snprintf(d, sizeof d, "camera lost: no frame for %.0f ms during %s setpoint %d", 1e-6 * double(now - frames_changed_t),
+                      to_string(cur_phase), cur_index);
+        camera_lost = d;
+        NF_LOG_WARN("calibrate %s: %s; stopping the run", r.subject.c_str(), d);
+        env_.event(now, {{"event", "calib_camera_lost"}, {"text", camera_lost}});
+        path_.request_stop();
+      }
       if (!landed && not_running) {  // landed, its tick lost to a full ring
         landed = true;
         landed_t = now;
@@ -858,9 +876,11 @@ void Calibrator::worker(std::shared_ptr<Run> run) {
     if (env_.contact) env_.contact->use_plant(false, clock.now_ns());
 
     if (latched_seen) {
-      const std::string why = std::string(haptic::to_string(path_.reason())) + ": " + path_.reason_text();
+      const std::string why = camera_lost.empty()
+                                  ? std::string(haptic::to_string(path_.reason())) + ": " + path_.reason_text()
+                                  : camera_lost + " (force ramped to zero, device landed)";
       set([&] { r.error = why; });
-      stage("stopped", why + (path_.reason() == haptic::StopReason::operator_stop
+      stage("stopped", why + (path_.reason() == haptic::StopReason::operator_stop && camera_lost.empty()
                                   ? ""
                                   : "; `nailforce calibrate clear`, then `nailforce calibrate --resume`"));
       return;

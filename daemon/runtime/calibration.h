@@ -56,6 +56,9 @@ struct CalibrationConfig {
   int tare_samples = 100;
   double sensor_fresh_ms = 50;       // precheck: the newest force sample is at most this old
   double min_registered = 0.8;       // precheck: fraction of recent frames registered
+  // During a run: no frame processed for this long stops the run safely (supervisor ramp,
+  // landing; resumable). 0: off. Unit: [ms]
+  double camera_timeout_ms = 1000;
   bool report = true;                // write the report directory next to the session
 };
 

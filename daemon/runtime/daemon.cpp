@@ -217,6 +217,7 @@ struct Daemon::Impl {
   std::unique_ptr<Preview> preview;  // the `frames` topic (server.preview_fps)
   std::jthread loader;
   bool loader_busy = false;  // main thread only
+  std::atomic<int64_t> camera_mute_until_ns{0};  // test hook camera_stall: frames dropped until then
   std::jthread atlas_loader;  // atlas_load (main thread starts and joins it)
   bool atlas_loader_busy = false;
   std::string atlas_path;     // the direction atlas set on the estimator ("" = none)
@@ -893,7 +894,14 @@ void Daemon::Impl::calibrate_command(const Request& r) {
       control->drop_samples_for(int64_t(b["ms"].get<int>()) * 1'000'000);
       return server->reply(r.client, r.id, r.cmd, {{"fault", f}, {"ms", b["ms"]}});
     }
-    return server->error(r.client, r.id, "invalid_value", "\"fault\" must be \"exception\" or \"sensor_dropout\"");
+    if (f == "camera_stall") {  // every camera frame of the next N ms is dropped before the estimator
+      if (!b.contains("ms") || !b["ms"].is_number_integer() || b["ms"] < 1 || b["ms"] > 60000)
+        return server->error(r.client, r.id, "invalid_value", "\"ms\" must be an integer 1..60000");
+      camera_mute_until_ns.store(clock.now_ns() + int64_t(b["ms"].get<int>()) * 1'000'000);
+      return server->reply(r.client, r.id, r.cmd, {{"fault", f}, {"ms", b["ms"]}});
+    }
+    return server->error(r.client, r.id, "invalid_value",
+                         "\"fault\" must be \"exception\", \"sensor_dropout\" or \"camera_stall\"");
   }
   return server->error(r.client, r.id, "unknown_command", "unknown command \"" + r.cmd + "\"");
 }
@@ -953,7 +961,10 @@ int Daemon::run() {
   d.control->start();
   d.recorder->start();
   d.estimator->start();
-  d.camera->start([&d](camera::FrameHandle h) { d.frames->push(std::move(h)); },
+  d.camera->start([&d](camera::FrameHandle h) {
+                    if (d.camera_mute_until_ns.load(std::memory_order_relaxed) > d.clock.now_ns()) return;  // test hook
+                    d.frames->push(std::move(h));
+                  },
                   [&d](const camera::Event& e) {
                     log_limited("camera_event", e.kind == camera::EventKind::kReconnected ? Level::notice : Level::warning,
                                 "camera: %s: %s", camera::to_string(e.kind), e.message.c_str());

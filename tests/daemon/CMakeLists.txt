@@ -31,6 +31,7 @@ foreach(t test_coarse_run_end_to_end_model_live_and_predictions_track_truth
           test_stop_mid_run_ramps_to_zero_within_100ms_and_lands
           test_sensor_dropout_stops_safely_and_clear_waits_for_the_sensor
           test_exception_in_the_control_path_stops_safely
+          test_camera_lost_mid_run_stops_safely_tells_clients_and_recovers
           test_kill9_mid_run_then_resume_appends_to_the_same_session
           test_permissions_and_malformed_requests)
   add_test(NAME nailforced_calibrate_${t}

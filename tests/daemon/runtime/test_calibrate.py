@@ -297,6 +297,40 @@ print(len(t), len(ft), round(fps, 2), round(hz, 1))
         self.assert_safe_stop(st, "exception")
         self.assertIn("injected exception", st["last_stop"]["text"])
 
+    def test_camera_lost_mid_run_stops_safely_tells_clients_and_recovers(self):
+        self.start()
+        d = Client(self.data)
+        d.request(cmd="subscribe", topics=["status"])
+        self.start_run()
+        self.wait_running(3)
+        c = Client(self.control)
+        # Every frame of the next 2.5 s is lost before the estimator (calibrate.camera_timeout_ms: 1000).
+        self.assertTrue(c.request(cmd="debug_calibrate_fault", fault="camera_stall", ms=2500)["ok"])
+        st = self.wait_finished()
+        self.assertEqual(st["state"], "stopped", st)
+        self.assertIn("camera lost", st["error"])
+        self.assert_safe_stop(st, "operator_stop")
+        # A live client was told: the stage event on the status topic names the cause.
+        told = None
+        t0 = time.time()
+        while told is None and time.time() - t0 < 20:
+            m = d.next()
+            if m.get("event") == "calibrate" and m.get("stage") == "stopped":
+                told = m
+        self.assertIsNotNone(told)
+        self.assertIn("camera lost", told["message"])
+        self.assertIn("--resume", told["message"])
+        # The camera returns: frames flow again and the operator can clear.
+        time.sleep(2.6)
+        f0 = Client(self.data).request(cmd="status")["status"]["estimator"]["frames"]
+        time.sleep(0.5)
+        f1 = Client(self.data).request(cmd="status")["status"]["estimator"]["frames"]
+        self.assertGreater(f1, f0 + 5)
+        self.assertTrue(c.request(cmd="calibrate_clear")["ok"])
+        self.assertEqual(c.request(cmd="debug_calibrate_fault", fault="camera_stall", ms=0)["code"], "invalid_value")
+        c.close()
+        d.close()
+
     def test_kill9_mid_run_then_resume_appends_to_the_same_session(self):
         self.start()
         self.start_run()
