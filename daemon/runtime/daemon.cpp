@@ -257,6 +257,9 @@ struct Daemon::Impl {
   void notify_status();
   nlohmann::json status();
   void command(const Request& r);
+  template <class T, class Load, class Use>
+  void load_async(const Request& r, const char* cmd, const std::string& path, bool& busy, std::jthread& thread,
+                  Load load, Use use);
   void load_model_async(const Request& r, const std::string& path);
   void load_atlas_async(const Request& r, const std::string& path);
 };
@@ -662,70 +665,67 @@ void Daemon::Impl::on_timer() {
   }
 }
 
-void Daemon::Impl::load_model_async(const Request& r, const std::string& path) {
-  if (loader_busy) return server->error(r.client, r.id, "busy", "a model is already being loaded");
-  loader_busy = true;
-  if (loader.joinable()) loader.join();
+// A file loaded off the main thread (HDF5 and matrices are slow), one at a time per kind:
+// `load` runs on the loader thread and throws nf::Error naming the file; `use` runs on the
+// main thread with the result and returns the reply's body.
+template <class T, class Load, class Use>
+void Daemon::Impl::load_async(const Request& r, const char* cmd, const std::string& path, bool& busy,
+                              std::jthread& thread, Load load, Use use) {
+  if (busy) return server->error(r.client, r.id, "busy", std::string(cmd) + ": one is already being loaded");
+  busy = true;
+  if (thread.joinable()) thread.join();
   const uint64_t client = r.client;
   const nlohmann::json id = r.id;
-  loader = std::jthread([this, client, id, path] {
-    std::shared_ptr<const LoadedModel> m;
+  thread = std::jthread([this, client, id, path, cmd, &busy, load, use] {
+    std::shared_ptr<const T> v;
     std::string err;
     try {
-      m = load_model(path);
-    } catch (const Error& e) {
-      err = e.what();
-    } catch (const std::exception& e) {
-      err = std::string("cannot load model: ") + e.what();
-    }
-    mainq.post([this, client, id, m, err, path] {
-      loader_busy = false;
-      if (!m) {
-        NF_LOG_ERR("model_load %s: %s", path.c_str(), err.c_str());
-        return server->error(client, id, "failed", err);
-      }
-      model.set(m);
-      NF_LOG_INFO("model %s loaded from %s", m->id.c_str(), path.c_str());
-      recorder->event(clock.now_ns(), {{"event", "model_load"}, {"model", m->info()}});
-      server->reply(client, id, "model_load", {{"model", m->info()}});
-      notify_status();
-    });
-  });
-}
-
-void Daemon::Impl::load_atlas_async(const Request& r, const std::string& path) {
-  if (atlas_loader_busy) return server->error(r.client, r.id, "busy", "an atlas is already being loaded");
-  atlas_loader_busy = true;
-  if (atlas_loader.joinable()) atlas_loader.join();
-  const uint64_t client = r.client;
-  const nlohmann::json id = r.id;
-  atlas_loader = std::jthread([this, client, id, path] {
-    std::shared_ptr<const direction::Atlas> a;
-    std::string err;
-    try {
-      probe_file("atlas", path);
-      a = std::make_shared<const direction::Atlas>(direction::read_atlas(path));
+      v = load(path);
     } catch (const std::exception& e) {
       err = e.what();
       if (err.find(path) == std::string::npos) err = path + ": " + err;
     }
-    mainq.post([this, client, id, a, err, path] {
-      atlas_loader_busy = false;
-      if (!a) {
-        NF_LOG_ERR("atlas_load %s: %s", path.c_str(), err.c_str());
+    mainq.post([this, client, id, v, err, path, cmd, &busy, use] {
+      busy = false;
+      if (!v) {
+        NF_LOG_ERR("%s %s: %s", cmd, path.c_str(), err.c_str());
         return server->error(client, id, "failed", err);
       }
-      estimator->set_atlas(a);
-      atlas_path = path;
-      nlohmann::json info = {{"path", path},
-                             {"resolution", a->resolution()},
-                             {"training_subjects", a->training_subjects},
-                             {"classes", direction::kClassNames}};
-      NF_LOG_INFO("direction atlas loaded from %s (N = %d)", path.c_str(), a->resolution());
-      recorder->event(clock.now_ns(), {{"event", "atlas_load"}, {"atlas", info}});
-      server->reply(client, id, "atlas_load", {{"atlas", info}});
+      server->reply(client, id, cmd, use(v));
     });
   });
+}
+
+void Daemon::Impl::load_model_async(const Request& r, const std::string& path) {
+  load_async<LoadedModel>(
+      r, "model_load", path, loader_busy, loader, [](const std::string& p) { return load_model(p); },
+      [this, path](const std::shared_ptr<const LoadedModel>& m) {
+        model.set(m);
+        NF_LOG_INFO("model %s loaded from %s", m->id.c_str(), path.c_str());
+        recorder->event(clock.now_ns(), {{"event", "model_load"}, {"model", m->info()}});
+        notify_status();
+        return nlohmann::json{{"model", m->info()}};
+      });
+}
+
+void Daemon::Impl::load_atlas_async(const Request& r, const std::string& path) {
+  load_async<direction::Atlas>(
+      r, "atlas_load", path, atlas_loader_busy, atlas_loader,
+      [](const std::string& p) {
+        probe_file("atlas", p);
+        return std::make_shared<const direction::Atlas>(direction::read_atlas(p));
+      },
+      [this, path](const std::shared_ptr<const direction::Atlas>& a) {
+        estimator->set_atlas(a);
+        atlas_path = path;
+        nlohmann::json info = {{"path", path},
+                               {"resolution", a->resolution()},
+                               {"training_subjects", a->training_subjects},
+                               {"classes", direction::kClassNames}};
+        NF_LOG_INFO("direction atlas loaded from %s (N = %d)", path.c_str(), a->resolution());
+        recorder->event(clock.now_ns(), {{"event", "atlas_load"}, {"atlas", info}});
+        return nlohmann::json{{"atlas", info}};
+      });
 }
 
 void Daemon::Impl::command(const Request& r) {

@@ -37,6 +37,19 @@ def sim_config(src, d, model="", extra="", fifo=False, test_hooks=True, replace=
     return path
 
 
+def stop_process(p, timeout=15, what="the process"):
+    """SIGTERM, then wait; SIGKILL after `timeout` s and raise. Returns the exit code."""
+    if p.poll() is None:
+        p.send_signal(signal.SIGTERM)
+        try:
+            return p.wait(timeout)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+            raise AssertionError(f"{what} did not stop on SIGTERM")
+    return p.returncode
+
+
 class Client:
     """One connection to a data or control socket; reads the hello on connect. With
     keep_pending, messages read while waiting for a reply are kept in `pending`."""
@@ -132,11 +145,4 @@ class Daemon:
             self.p.wait()
 
     def stop(self):
-        if self.p.poll() is None:
-            self.p.send_signal(signal.SIGTERM)
-            try:
-                return self.p.wait(15)
-            except subprocess.TimeoutExpired:
-                self.kill()
-                raise AssertionError("nailforced did not stop on SIGTERM")
-        return self.p.returncode
+        return stop_process(self.p, what="nailforced")

@@ -23,7 +23,6 @@ import json
 import os
 import pwd
 import shutil
-import signal
 import socket
 import subprocess
 import sys
@@ -135,13 +134,7 @@ class AccessTest(unittest.TestCase):
             time.sleep(0.1)
 
     def kill(self):
-        if self.p.poll() is None:
-            self.p.send_signal(signal.SIGTERM)
-            try:
-                self.p.wait(15)
-            except subprocess.TimeoutExpired:
-                self.p.kill()
-                self.p.wait()
+        nftest.stop_process(self.p, what="nailforced")
 
     def logtext(self):
         self.log.flush()

@@ -13,7 +13,6 @@ import os
 import re
 import select
 import shutil
-import signal
 import socket
 import struct
 import subprocess
@@ -128,15 +127,7 @@ class View:
         return s, json.loads(data) if data else None
 
     def stop(self):
-        if self.p.poll() is None:
-            self.p.send_signal(signal.SIGTERM)
-            try:
-                self.p.wait(15)
-            except subprocess.TimeoutExpired:
-                self.p.kill()
-                self.p.wait()
-                raise AssertionError("nailforce view did not stop on SIGTERM")
-        return self.p.returncode
+        return nftest.stop_process(self.p, what="nailforce view")
 
 
 def sse_events(view, want, deadline_s=20, until=None):
@@ -292,13 +283,10 @@ class ViewTest(unittest.TestCase):
     @classmethod
     def tearDownClass(cls):
         rc = cls.view.stop()
-        cls.daemon.send_signal(signal.SIGTERM)
         try:
-            cls.daemon.wait(20)
-        except subprocess.TimeoutExpired:
-            cls.daemon.kill()
-            cls.daemon.wait()
-        shutil.rmtree(cls.d, ignore_errors=True)
+            nftest.stop_process(cls.daemon, timeout=20, what="nailforced")
+        finally:
+            shutil.rmtree(cls.d, ignore_errors=True)
         assert rc == 0, "view exit code %s" % rc
 
     def test_page(self):
