@@ -98,6 +98,8 @@ class SimPlant {
   // offset: the finger's displacement from its rest pose in the force frame. The plate
   // presses along +z, so a finger pushing down onto the plate moves along −z. Unit: [m]
   void set_finger_offset(const Eigen::Vector3d& offset_m) noexcept { finger_ = offset_m; }
+  // Fault injection: the pad–plate friction changes (sweat, a slippery plate).
+  void set_friction(double mu) noexcept { s_.mu = mu; }
   // The finger withdrawn (no contact at all) or back.
   void set_finger_present(bool present) noexcept { finger_present_ = present; }
   void inject_faults(uint32_t bits) noexcept { injected_ |= bits; faults_ |= bits; }

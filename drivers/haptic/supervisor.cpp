@@ -38,6 +38,7 @@ const char* to_string(StopReason r) noexcept {
     case StopReason::sensor_stale: return "sensor_stale";
     case StopReason::device_fault: return "device_fault";
     case StopReason::workspace: return "workspace";
+    case StopReason::slip: return "slip";
     case StopReason::heartbeat: return "heartbeat";
     case StopReason::exception: return "exception";
     case StopReason::emergency_stop: return "emergency_stop";
@@ -79,6 +80,8 @@ void validate(const SupervisorSettings& s, const std::string& prefix) {
   if (s.stale_samples < 1 || s.stale_samples > 100)
     refuse(prefix, "stale_samples", s.stale_samples, "1..100");
   check_range(prefix, "heartbeat_timeout_s", s.heartbeat_timeout_s, 0.001, 60);
+  check_range(prefix, "slip_distance_m", s.slip_distance_m, 0, 0.1);
+  check_range(prefix, "slip_contact_fz_n", s.slip_contact_fz_n, 0.01, 100);
   // The bound the issue sets: force at zero within 100 ms of a violation.
   if (!(s.ramp_down_s > 0) || s.ramp_down_s > 0.1) refuse(prefix, "ramp_down_s", s.ramp_down_s, "> 0 and <= 0.1");
   if (s.abort_fz_n <= s.fz_max_n)
@@ -115,6 +118,8 @@ SupervisorSettings parse_supervisor_settings(const toml::table& t, const std::st
   s.workspace_max_m = tb.vec3("workspace_max_m", s.workspace_max_m, -0.1, 0.1);
   s.fault_mask = static_cast<uint32_t>(tb.integer("fault_mask", s.fault_mask, 0, UINT32_MAX));
   s.heartbeat_timeout_s = tb.number("heartbeat_timeout_s", s.heartbeat_timeout_s, 0.001, 60);
+  s.slip_distance_m = tb.number("slip_distance_m", s.slip_distance_m, 0, 0.1);
+  s.slip_contact_fz_n = tb.number("slip_contact_fz_n", s.slip_contact_fz_n, 0.01, 100);
   s.ramp_down_s = tb.number("ramp_down_s", s.ramp_down_s, 0.001, 0.1);
   tb.finish();
   validate(s, prefix);
@@ -132,6 +137,8 @@ void Supervisor::reset(int64_t t_ns) noexcept {
   reason_text_[0] = '\0';
   clear_text_[0] = '\0';
   armed_t_ns_ = t_ns;
+  in_contact_ = false;
+  anchor_xy_.setZero();
   latched_t_ns_ = 0;
   have_tick_ = false;
   last_t_ns_ = t_ns;
@@ -202,6 +209,16 @@ StopReason Supervisor::check(const SupervisorInput& in, double rate, char* buf, 
       return StopReason::workspace;
     }
   }
+  if (s_.slip_distance_m > 0 && in_contact_) {
+    const double d = (in.position_m.head<2>() - anchor_xy_).norm();
+    if (d > s_.slip_distance_m) {
+      std::snprintf(buf, size,
+                    "plate slid %.2f mm sideways since contact (> slip_distance_m %.2f mm) at |fs| = %.2f N, fz = %.2f N: "
+                    "it slips on the finger",
+                    1e3 * d, 1e3 * s_.slip_distance_m, in.measured_n.head<2>().norm(), in.measured_n.z());
+      return StopReason::slip;
+    }
+  }
   {
     const int64_t hb = heartbeat_ns_.load(std::memory_order_acquire);
     const int64_t since = in.t_ns - std::max(hb, armed_t_ns_);
@@ -260,6 +277,15 @@ SupervisorOutput Supervisor::step(const SupervisorInput& in) noexcept {
   if (dt > 0 && in.command_n.allFinite() && last_raw_.allFinite()) rate = (in.command_n - last_raw_).norm() / dt;
   last_dt_s_ = dt;
   last_rate_ = rate;
+  // Slip rule's contact anchor: where the plate was when contact began (hysteresis 2:1).
+  if (in.measured_n.allFinite() && in.position_m.allFinite()) {
+    if (!in_contact_ && in.measured_n.z() > s_.slip_contact_fz_n) {
+      in_contact_ = true;
+      anchor_xy_ = in.position_m.head<2>();
+    } else if (in_contact_ && in.measured_n.z() < 0.5 * s_.slip_contact_fz_n) {
+      in_contact_ = false;
+    }
+  }
 
   if (state_ == State::running) {
     char text[160];

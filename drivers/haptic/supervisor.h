@@ -41,6 +41,11 @@ struct SupervisorSettings {
   Eigen::Vector3d workspace_max_m{0.008, 0.008, 0.006};     // Unit: [m]
   uint32_t fault_mask = kAllFaults;        // device fault bits that latch
   double heartbeat_timeout_s = 0.5;        // main thread silent this long latches. Unit: [s]
+  // Slip: in contact (measured fz above slip_contact_fz_n), the plate has slid more than
+  // slip_distance_m sideways from where contact began — more than the fingerpad's shear
+  // deflection (≈ |fs| / k_t, 1–3 mm) can be, so the plate slides on the skin. 0: off.
+  double slip_distance_m = 0.004;          // Unit: [m]
+  double slip_contact_fz_n = 0.2;          // Unit: [N]
   double ramp_down_s = 0.1;                // violation → zero output, ≤ 0.1. Unit: [s]
 };
 
@@ -61,6 +66,7 @@ enum class StopReason : uint8_t {
   sensor_stale,      // no new force sample for stale_samples periods
   device_fault,      // a device fault bit in fault_mask
   workspace,         // flotor outside the workspace box
+  slip,              // the plate slid sideways on the finger (beyond slip_distance_m)
   heartbeat,         // main-thread heartbeat older than heartbeat_timeout
   exception,         // on_exception() from the control path
   emergency_stop,    // the e-stop input is active (button, unplug, read error)
@@ -140,6 +146,8 @@ class Supervisor {
   char reason_text_[192]{};
   char clear_text_[288]{};
   int64_t armed_t_ns_{};
+  bool in_contact_{false};                          // slip rule: contact began at anchor_xy_
+  Eigen::Vector2d anchor_xy_{Eigen::Vector2d::Zero()};  // Unit: [m]
   int64_t latched_t_ns_{};
   bool have_tick_{false};
   int64_t last_t_ns_{};

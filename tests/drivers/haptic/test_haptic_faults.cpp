@@ -153,6 +153,16 @@ TEST(HapticFaults, FlotorLeavesTheWorkspace) {
                 [](SimLoop& l) { l.plant().set_finger_offset(Eigen::Vector3d::Zero()); }});
 }
 
+TEST(HapticFaults, PlateSlipsOnTheFinger) {
+  // The skin turns slippery (pad–plate friction 1.0 → 0.15) while 1.1 N of shear is held
+  // at fz 4 N: the pad slips, the controller keeps pushing and the plate slides sideways.
+  // The slip rule latches at 4 mm, before the workspace box (8 mm) would. Landing ends the
+  // contact, so nothing persists.
+  run_scenario({StopReason::slip, "sideways since contact (> slip_distance_m 4.00 mm)", 0.3,
+                [](SimLoop& l, int) { l.plant().set_friction(0.15); }, nullptr,
+                [](SimLoop& l) { l.plant().set_friction(1.0); }});
+}
+
 TEST(HapticFaults, MainThreadHeartbeatStops) {
   SimLoopSettings s;
   s.supervisor.heartbeat_timeout_s = 0.2;

@@ -105,7 +105,47 @@ const RuleCase kRules[] = {
     {"workspace", StopReason::workspace, "flotor z = 6.50 mm outside the workspace [-8.00, 6.00] mm",
      [](SupervisorInput& in) { in.position_m.z() = 0.0065; }},
     {"estop", StopReason::emergency_stop, "emergency stop input active", [](SupervisorInput& in) { in.estop = true; }},
+    // In contact since settle() at x = 0; the plate is now 4.5 mm to the side.
+    {"slip", StopReason::slip, "plate slid 4.50 mm sideways since contact (> slip_distance_m 4.00 mm)",
+     [](SupervisorInput& in) { in.position_m.x() = 0.0045; }},
 };
+
+TEST(HapticSupervisor, SlipCountsFromWhereContactBeganNotFromHome) {
+  Supervisor s{SupervisorSettings{}};
+  int64_t k = 0;
+  // Out of contact the plate may be anywhere in the box.
+  for (; k < 20; ++k) {
+    SupervisorInput in = healthy(k, {0, 0, 0.1});
+    in.measured_n.z() = 0.05;
+    in.position_m.x() = 0.006;
+    s.heartbeat(in.t_ns);
+    s.step(in);
+  }
+  EXPECT_EQ(s.state(), Supervisor::State::running);
+  // Contact begins at x = 6 mm; the pad's shear deflection moves the plate 3 mm: no slip.
+  for (int i = 0; i < 50; ++i, ++k) {
+    SupervisorInput in = healthy(k, {1, 0, 3});
+    in.position_m.x() = 0.006 - 0.00006 * i;
+    s.heartbeat(in.t_ns);
+    s.step(in);
+  }
+  EXPECT_EQ(s.state(), Supervisor::State::running) << s.reason_text();
+  // 4.2 mm from the anchor: slip.
+  SupervisorInput in = healthy(k, {1, 0, 3});
+  in.position_m.x() = 0.0018;
+  s.heartbeat(in.t_ns);
+  s.step(in);
+  EXPECT_EQ(s.reason(), StopReason::slip) << s.reason_text();
+  // Off (slip_distance_m = 0): the workspace box is then the only bound.
+  SupervisorSettings off;
+  off.slip_distance_m = 0;
+  Supervisor s2{off};
+  k = settle(s2, {0, 0, 3});
+  in = healthy(k, {0, 0, 3});
+  in.position_m.x() = 0.0075;
+  s2.step(in);
+  EXPECT_EQ(s2.state(), Supervisor::State::running);
+}
 
 TEST(HapticSupervisor, EachRuleLatchesRampsToZeroInTimeAndDisengages) {
   for (const RuleCase& rc : kRules) {
