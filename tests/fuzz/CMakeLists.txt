@@ -8,6 +8,7 @@ set(NF_FUZZ_TARGETS
   ati_can:nf_force
   robotiq_stream:nf_force
   csv:nf_session
+  import_dir:nf_session
   config:nf_runtime
   protocol:nf_protocol
   model_file:nf_estimator
