@@ -609,12 +609,14 @@ class ReloadTest(Base):
         self.assertIn('<5>reload: camera.sim.fps = 15 (in use: 30): cannot change while running; takes effect at '
                       'restart', log)
         self.assertIn('<5>reload: control.rate_hz = 250 (in use: 500)', log)
-        # Applied: every later prediction is within the new quality limit.
+        # Applied: every later prediction is within the new quality limit. "Later": frames
+        # exposed after the reload was confirmed (a frame already in the estimator when it
+        # came was judged with the settings it started with, and may publish after it).
         t_reload = time.clock_gettime_ns(time.CLOCK_MONOTONIC)
         later = []
         while len(later) < 10:
             m = w.wait_type("prediction")
-            if m["publish_t_ns"] > t_reload:
+            if m["frame_t_ns"] > t_reload:
                 later.append(m)
         self.assertTrue(all(m["flags"]["residual_ok"] for m in later), later)
         self.assertTrue(all(m["flags"]["registered"] for m in later))
