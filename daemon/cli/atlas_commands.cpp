@@ -126,16 +126,16 @@ Prepared prepare(const std::string& path, const RegistrationConfig& config, cons
   }
   p.reference_canvas = sr->reference_canvas();
 
-  std::vector<size_t> todo;
+  std::vector<size_t> pending;
   for (size_t i = 0; i < s.frame_count(); ++i) {
     if (label[i] >= 0) {
-      todo.push_back(i);
+      pending.push_back(i);
     } else {
       ++p.unlabelled;
     }
   }
-  std::vector<cv::Mat> canvas(todo.size());
-  std::vector<std::string> failure(todo.size());
+  std::vector<cv::Mat> canvas(pending.size());
+  std::vector<std::string> failure(pending.size());
   TerminalProgress bar("registering", !c.quiet);
   std::atomic<size_t> next{0}, done{0};
   std::mutex mu;
@@ -143,33 +143,33 @@ Prepared prepare(const std::string& path, const RegistrationConfig& config, cons
   auto worker = [&] {
     RegistrationScratch scratch(config.view);
     try {
-      for (size_t k = next++; k < todo.size(); k = next++) {
-        const FrameRegistration r = sr->register_frame(s.frames->read(todo[k]), canvas[k], scratch);
+      for (size_t k = next++; k < pending.size(); k = next++) {
+        const FrameRegistration r = sr->register_frame(s.frames->read(pending[k]), canvas[k], scratch);
         if (!r.ok) failure[k] = r.failure, canvas[k].release();
         const size_t d = ++done;
         std::lock_guard lock(mu);
-        bar(d, todo.size());
+        bar(d, pending.size());
       }
     } catch (...) {
       std::lock_guard lock(mu);
       if (!error) error = std::current_exception();
-      next = todo.size();
+      next = pending.size();
     }
   };
   std::vector<std::thread> pool;
-  for (int t = 1; t < std::min<int>(c.threads, int(std::max<size_t>(1, todo.size()))); ++t) pool.emplace_back(worker);
+  for (int t = 1; t < std::min<int>(c.threads, int(std::max<size_t>(1, pending.size()))); ++t) pool.emplace_back(worker);
   worker();
   for (auto& t : pool) t.join();
   bar.finish();
   if (error) std::rethrow_exception(error);
-  for (size_t k = 0; k < todo.size(); ++k) {
+  for (size_t k = 0; k < pending.size(); ++k) {
     if (canvas[k].empty()) {
       ++p.unregistered;
-      if (p.problems.size() < 5) p.problems.push_back("frame " + std::to_string(todo[k]) + ": " + failure[k]);
+      if (p.problems.size() < 5) p.problems.push_back("frame " + std::to_string(pending[k]) + ": " + failure[k]);
       continue;
     }
-    p.frames.push_back(int64_t(todo[k]));
-    p.labels.push_back(label[todo[k]]);
+    p.frames.push_back(int64_t(pending[k]));
+    p.labels.push_back(label[pending[k]]);
     p.canvases.push_back(std::move(canvas[k]));
   }
   if (!c.quiet) {
