@@ -1,5 +1,7 @@
 #include "estimator/h5.h"
 
+#include <unistd.h>
+
 #include <cstring>
 
 #include "estimator/error.h"
@@ -31,6 +33,18 @@ std::string where(hid_t obj) {
   H5Fget_name(obj, file, sizeof file);
   H5Iget_name(obj, name, sizeof name);
   return std::string(file) + ":" + name;
+}
+
+void write_atomically(const std::filesystem::path& path, const std::function<void(File&)>& write) {
+  const std::filesystem::path tmp = path.string() + ".tmp-" + std::to_string(getpid());
+  try {
+    File f = File::create(tmp);
+    write(f);
+  } catch (...) {
+    std::filesystem::remove(tmp);
+    throw;
+  }
+  std::filesystem::rename(tmp, path);
 }
 
 File File::create(const std::filesystem::path& p) {

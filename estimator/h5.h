@@ -6,6 +6,7 @@
 
 #include <cstdint>
 #include <filesystem>
+#include <functional>
 #include <optional>
 #include <string>
 #include <utility>
@@ -47,6 +48,11 @@ struct File {
   static File open_read(const std::filesystem::path& p);  // read-only
   operator hid_t() const { return h.id(); }
 };
+
+// Writes PATH by `write` on a new file "PATH.tmp-<pid>" that is closed and then renamed
+// into place, so a reader never sees a half-written file; on any exception the temporary
+// is removed and the exception passes on.
+void write_atomically(const std::filesystem::path& path, const std::function<void(File&)>& write);
 
 std::string where(hid_t obj);  // "file.h5:/group/name" for messages
 

@@ -1,6 +1,5 @@
 #include "estimator/model_file.h"
 
-#include <unistd.h>
 
 #include <ctime>
 
@@ -20,10 +19,8 @@ std::string utc_timestamp() {
 }
 
 void write_model(const ModelFile& mf, const std::filesystem::path& path) {
-  const auto tmp = path.string() + ".tmp-" + std::to_string(getpid());
-  try {
+  h5::write_atomically(path, [&](h5::File& f) {
     const LinearModel& m = mf.model;
-    h5::File f = h5::File::create(tmp);
     h5::set_attr(f, "format", std::string(kModelFormat));
     h5::set_attr(f, "format_version", int64_t{kModelFormatVersion});
     h5::set_attr(f, "software_version", std::string(NF_VERSION));
@@ -80,11 +77,7 @@ void write_model(const ModelFile& mf, const std::filesystem::path& path) {
       h5::set_attr(f, "lag_max_gap_s", mf.lag.max_gap_s);
       h5::write_matrix(f, "lag_q", mf.lag.q_n2_per_s);
     }
-  } catch (...) {
-    std::filesystem::remove(tmp);
-    throw;
-  }
-  std::filesystem::rename(tmp, path);
+  });
 }
 
 ModelFile read_model(const std::filesystem::path& path) {

@@ -1,6 +1,5 @@
 #include "estimator/direction/atlas_file.h"
 
-#include <unistd.h>
 
 #include "estimator/error.h"
 #include "estimator/h5.h"
@@ -117,9 +116,7 @@ struct Reader {
 }  // namespace
 
 void write_atlas(const Atlas& a, const std::filesystem::path& path) {
-  const auto tmp = path.string() + ".tmp-" + std::to_string(getpid());
-  try {
-    h5::File f = h5::File::create(tmp);
+  h5::write_atomically(path, [&](h5::File& f) {
     h5::set_attr(f, "format", std::string(kAtlasFormat));
     h5::set_attr(f, "format_version", int64_t{kAtlasFormatVersion});
     h5::set_attr(f, "software_version", std::string(NF_VERSION));
@@ -212,11 +209,7 @@ void write_atlas(const Atlas& a, const std::filesystem::path& path) {
       h5::write_matrix(g, "subject_means", means);
       h5::write_matrix(g, "subject_covariances", covs);
     }
-  } catch (...) {
-    std::filesystem::remove(tmp);
-    throw;
-  }
-  std::filesystem::rename(tmp, path);
+  });
 }
 
 Atlas read_atlas(const std::filesystem::path& path) {
