@@ -1,6 +1,5 @@
 #include "estimator/model_file.h"
 
-
 #include <ctime>
 
 #include "estimator/error.h"

@@ -1,6 +1,5 @@
 #include "estimator/direction/atlas_file.h"
 
-
 #include "estimator/error.h"
 #include "estimator/h5.h"
 #include "estimator/model_file.h"
