@@ -14,6 +14,7 @@ add_library(nf_offline
   offline/pipeline.cpp
   offline/plot.cpp
   offline/report.cpp
+  offline/resolution.cpp
   offline/tracking.cpp
 )
 target_include_directories(nf_offline PUBLIC ${NF_INCLUDE_ROOT})

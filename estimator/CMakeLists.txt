@@ -3,6 +3,7 @@ add_library(nf_estimator
   pairing.cpp
   registration.cpp
   saturation.cpp
+  response_curve.cpp
   linear_model.cpp
   dynamics.cpp
   model_selection.cpp

@@ -126,6 +126,72 @@ Eigen::Vector3d random_walk_intensity(const std::vector<double>& t_s,
   return d.colwise().squaredNorm().transpose() / (t_s.back() - t_s.front());
 }
 
+namespace {
+
+// −2 log-likelihood (less its constant) of one axis's Kalman innovations, the filter of
+// LagCompensator with q and r = Zvar. Non-finite measurements are predicted over;
+// a gap > max_gap_s restarts the filter (its first measurement is not an innovation).
+double innovation_nll(const std::vector<double>& t, const Eigen::Ref<const Eigen::MatrixXd>& Z,
+                      const Eigen::Ref<const Eigen::MatrixXd>& Zvar, Eigen::Index a, double tau,
+                      double q, double max_gap_s, int& n) {
+  Vec2 x = Vec2::Zero();
+  Mat2 P = Mat2::Zero();
+  bool started = false;
+  double t_last = 0, nll = 0;
+  n = 0;
+  for (Eigen::Index i = 0; i < Z.rows(); ++i) {
+    const double z = Z(i, a), r = Zvar(i, a), ti = t[size_t(i)];
+    const bool measured = std::isfinite(z) && std::isfinite(r) && r > 0;
+    if (!started || ti - t_last > max_gap_s) {
+      if (!measured) continue;
+      start(z, r, tau, q, x, P);
+      started = true;
+      t_last = ti;
+      continue;
+    }
+    const Step st = transition(ti - t_last, tau, q);
+    x = (st.A * x).eval();
+    P = (st.A * P * st.A.transpose() + st.Q).eval();
+    t_last = ti;
+    if (!measured) continue;
+    const double S = P(1, 1) + r, nu = z - x(1);
+    nll += std::log(S) + nu * nu / S;
+    ++n;
+    kalman_update(z, r, x, P);
+  }
+  return nll;
+}
+
+}  // namespace
+
+LagNoise fit_lag_noise(const std::vector<double>& t_s, const Eigen::Ref<const Eigen::MatrixXd>& Z,
+                       const Eigen::Ref<const Eigen::MatrixXd>& Zvar, const LagSettings& s) {
+  check_times(t_s, Z.rows(), "fit_lag_noise");
+  if (Z.cols() != 3 || Zvar.rows() != Z.rows() || Zvar.cols() != 3) {
+    throw Error("fit_lag_noise: predictions and variances must both be k×3");
+  }
+  if (!(s.tau_s > 0)) throw Error("fit_lag_noise: τ must be > 0");
+  LagNoise out;
+  out.q_n2_per_s = s.q_n2_per_s;
+  for (Eigen::Index a = 0; a < 3; ++a) {
+    int n = 0;
+    double best = INFINITY, lq_best = 0;
+    auto consider = [&](double lq) {
+      int m = 0;
+      const double v = innovation_nll(t_s, Z, Zvar, a, s.tau_s, std::pow(10.0, lq), s.max_gap_s, m);
+      if (std::isfinite(v) && v < best) best = v, lq_best = lq, n = m;
+    };
+    for (int i = 0; i <= 30; ++i) consider(-2.0 + i / 6.0);
+    out.innovations = std::max(out.innovations, n);
+    if (n < 8) continue;
+    const double lq0 = lq_best;
+    for (int i = -4; i <= 4; ++i) consider(lq0 + i / 24.0);
+    out.q_n2_per_s(a) = std::pow(10.0, lq_best);
+    out.nll(a) = best;
+  }
+  return out;
+}
+
 bool is_stream(const std::vector<double>& t_s, double max_gap_s) {
   if (t_s.size() < 3) return false;
   std::vector<double> d;
@@ -164,6 +230,60 @@ void LagCompensator::update(double t_s, const Force3& z, const Eigen::Vector3d& 
   }
   started_ = true;
   t_last_ = t_s;
+}
+
+void LagCompensator::set_intensity(const Eigen::Vector3d& q_n2_per_s) {
+  if (!(q_n2_per_s.minCoeff() > 0) || !q_n2_per_s.allFinite()) {
+    throw Error("lag compensator: random-walk intensity must be > 0");
+  }
+  s_.q_n2_per_s = q_n2_per_s;
+}
+
+AdaptiveLagCompensator::AdaptiveLagCompensator(const LagSettings& s, int window, int refit_every)
+    : kf_(s), window_(window), refit_every_(refit_every) {
+  if (window < 16 || refit_every < 1) throw Error("adaptive lag compensator: window >= 16 and refit_every >= 1");
+  t_ring_.assign(size_t(window), 0);
+  z_ring_.setZero(window, 3);
+  v_ring_.setZero(window, 3);
+}
+
+void AdaptiveLagCompensator::reset() {
+  kf_.reset();
+  head_ = count_ = since_refit_ = 0;
+}
+
+void AdaptiveLagCompensator::update(double t_s, const Force3& z, const Eigen::Vector3d& z_var, Force3& f,
+                                    Eigen::Vector3d& f_var) {
+  if (count_ > 0 && !(t_s > t_ring_[size_t((head_ + window_ - 1) % window_)])) {
+    reset();  // time went backwards (a new stream): start over
+  }
+  t_ring_[size_t(head_)] = t_s;
+  z_ring_.row(head_) = z.transpose();
+  v_ring_.row(head_) = z_var.transpose();
+  head_ = (head_ + 1) % window_;
+  count_ = std::min(count_ + 1, window_);
+  if (++since_refit_ >= refit_every_ && count_ >= refit_every_) {
+    since_refit_ = 0;
+    refit();
+  }
+  kf_.update(t_s, z, z_var, f, f_var);
+}
+
+void AdaptiveLagCompensator::refit() {
+  std::vector<double> t(static_cast<size_t>(count_));
+  Eigen::MatrixXd Z(count_, 3), V(count_, 3);
+  const int first = (head_ + window_ - count_) % window_;
+  for (int i = 0; i < count_; ++i) {
+    const int j = (first + i) % window_;
+    t[size_t(i)] = t_ring_[size_t(j)];
+    Z.row(i) = z_ring_.row(j);
+    V.row(i) = v_ring_.row(j);
+  }
+  const LagNoise n = fit_lag_noise(t, Z, V, kf_.settings());
+  if (n.innovations >= 8) {
+    kf_.set_intensity(n.q_n2_per_s);
+    ++refits_;
+  }
 }
 
 void smooth_lag(const std::vector<double>& t_s, const Eigen::Ref<const Eigen::MatrixXd>& Z,

@@ -59,7 +59,10 @@ Eigen::Vector3d random_walk_intensity(const std::vector<double>& t_s,
 struct LagSettings {
   double tau_s = 0;                                   // coloration lag [s]
   Eigen::Vector3d q_n2_per_s = Eigen::Vector3d::Ones();  // force random-walk intensity [N²/s]
-  double max_gap_s = 0.2;  // frames further apart than this start a new stream
+  // Frames further apart than this start a new stream. 2 s is 8τ at τ = 0.25 s: past it
+  // α < 4·10⁻⁴ and a frame carries nothing of the one before. Hold-end sequences (one
+  // frame per setpoint, ~0.5 s apart) are inside it and compensated too.
+  double max_gap_s = 2.0;
 };
 
 // Causal lag inversion for the live path: update() does not allocate.
@@ -67,6 +70,9 @@ class LagCompensator {
  public:
   explicit LagCompensator(const LagSettings& s);
   void reset() { started_ = false; }
+  // A new random-walk intensity from here on (the filter's state is kept).
+  void set_intensity(const Eigen::Vector3d& q_n2_per_s);
+  const LagSettings& settings() const { return s_; }
   // z: the model's (tissue-state) prediction at time t_s with per-axis variance z_var [N²].
   // Writes the compensated force and its per-axis variance. The first frame of a stream
   // (or after a gap > max_gap_s) passes through with f = z.
@@ -81,6 +87,28 @@ class LagCompensator {
   Eigen::Matrix<double, 3, 3> P_;   // per axis: P00, P01, P11
 };
 
+// The live path's compensation: LagCompensator with its random-walk intensity re-fitted
+// (fit_lag_noise) to the last `window` predictions every `refit_every` of them, so it
+// follows how fast this session's force actually changes rather than the calibration
+// trajectory's. Until the first refit it uses the settings' q. update() allocates only
+// in a refit (every refit_every frames: ~1–2 ms at window 300).
+class AdaptiveLagCompensator {
+ public:
+  explicit AdaptiveLagCompensator(const LagSettings& s, int window = 300, int refit_every = 150);
+  void reset();
+  void update(double t_s, const Force3& z, const Eigen::Vector3d& z_var, Force3& f, Eigen::Vector3d& f_var);
+  const Eigen::Vector3d& intensity() const { return kf_.settings().q_n2_per_s; }
+  int refits() const { return refits_; }
+
+ private:
+  void refit();
+  LagCompensator kf_;
+  int window_, refit_every_;
+  std::vector<double> t_ring_;
+  Eigen::MatrixXd z_ring_, v_ring_;  // window×3
+  int head_ = 0, count_ = 0, since_refit_ = 0, refits_ = 0;
+};
+
 // Offline: forward filter and Rauch–Tung–Striebel smoother per stream segment (split at
 // gaps > max_gap_s). Z, Zvar: k×3 predictions and their variances at times t_s. Returns
 // F (k×3) and Fvar (k×3). τ = 0 returns Z, Zvar unchanged.
@@ -88,8 +116,28 @@ void smooth_lag(const std::vector<double>& t_s, const Eigen::Ref<const Eigen::Ma
                 const Eigen::Ref<const Eigen::MatrixXd>& Zvar, const LagSettings& s,
                 Eigen::MatrixXd& F, Eigen::MatrixXd& Fvar);
 
+// The force random-walk intensity q per axis fitted to the predictions themselves, by
+// maximum likelihood of the Kalman innovations (no measured force needed), with r the
+// predictions' own variance Zvar. The calibration trajectory's q does not transfer to
+// other trajectories (a 0.75 N serpentine grid against random points: ~30× in step
+// variance). r is not fitted with it: on hold-end sequences (frames ~2τ apart, nearly
+// independent) measurement noise and force steps are not separately identifiable and the
+// likelihood drives r to 0.
+struct LagNoise {
+  Eigen::Vector3d q_n2_per_s = Eigen::Vector3d::Ones();  // force random-walk intensity [N²/s]
+  Eigen::Vector3d nll = Eigen::Vector3d::Zero();         // −2 log-likelihood at the optimum
+  int innovations = 0;                                   // terms in the likelihood (per axis)
+};
+
+// Grid search in log₁₀ q ∈ [−2, 3] (q in N²/s, steps of 1/6), then 9 steps of 1/24 around
+// the best. Non-finite rows of Z or Zvar are no measurement. Segments split at gaps >
+// s.max_gap_s. With fewer than 8 innovations the axis keeps s.q_n2_per_s. Throws
+// nf::Error for mismatched sizes, non-increasing times or τ <= 0.
+LagNoise fit_lag_noise(const std::vector<double>& t_s, const Eigen::Ref<const Eigen::MatrixXd>& Z,
+                       const Eigen::Ref<const Eigen::MatrixXd>& Zvar, const LagSettings& s);
+
 // True when the times form a stream the compensation can use: a median spacing
-// <= max_gap_s (hold-end-only sessions, one frame per setpoint, are not).
+// <= max_gap_s.
 bool is_stream(const std::vector<double>& t_s, double max_gap_s);
 
 }  // namespace nf

@@ -166,9 +166,11 @@ LinearModel fit_linear(const Eigen::Ref<const Eigen::MatrixXd>& P,
     std::vector<double> fz(F.col(2).data(), F.col(2).data() + k), pix(static_cast<size_t>(k));
     std::vector<uint8_t> keep;
     const int min_n = std::max(options.min_samples_per_pixel, 8);
+    // Built once: every pixel shares fz (LWLS precomputes its weights from it).
+    const SaturationDetector detector(options.curve, fz, options.saturation_fraction);
     for (Eigen::Index i = 0; i < n; ++i) {
       Eigen::Map<Eigen::VectorXd>(pix.data(), k) = P.col(i);
-      const SaturationRange r = detect_saturation(fz, pix, options.saturation_fraction);
+      const SaturationRange r = detector.detect(pix);
       m.ranges.row(i) << r.f_lo, r.f_hi, r.p_lo, r.p_hi;
       int used = select_samples(options.saturation, r, fz, pix, keep);
       Eigen::Matrix4d N = Eigen::Matrix4d::Zero();

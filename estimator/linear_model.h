@@ -42,6 +42,7 @@
 #include <Eigen/Cholesky>
 
 #include "estimator/force.h"
+#include "estimator/response_curve.h"
 #include "estimator/saturation.h"
 
 namespace nf {
@@ -53,6 +54,9 @@ const char* to_string(CovarianceMethod m);
 struct FitOptions {
   SaturationMethod saturation = SaturationMethod::force_range;
   double saturation_fraction = 0.2;  // 002: 20% of the maximum gradient
+  // The curve whose gradient sets each pixel's range (estimator/response_curve.h): 002's
+  // 4th-order polynomial, or 001's sigmoid (eq. 3) or LWLS curve.
+  ResponseCurve curve = ResponseCurve::poly4;
   CovarianceMethod covariance = CovarianceMethod::shrunk;
   // A pixel whose saturation range keeps fewer samples than this (or whose kept samples
   // do not determine all four coefficients) is fitted on all samples instead.

@@ -23,7 +23,7 @@ struct ModelFile {
   // Coloration lag (001 §VIII): tau_s > 0 when the model was fitted against the lagged
   // force, so its predictions are tissue states to be compensated on a frame stream.
   // Optional in the file (attributes lag_tau_s, dataset lag_q); absent means no lag model.
-  LagSettings lag{.tau_s = 0, .q_n2_per_s = Eigen::Vector3d::Ones(), .max_gap_s = 0.2};
+  LagSettings lag{.tau_s = 0, .q_n2_per_s = Eigen::Vector3d::Ones(), .max_gap_s = 2.0};
   // subject, sessions, frame counts, settings, software version, creation time
   nlohmann::json provenance = nlohmann::json::object();
 };

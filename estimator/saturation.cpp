@@ -55,27 +55,46 @@ SaturationRange detect_saturation(std::span<const double> force, std::span<const
   auto grad = [&c](double z) { return c(1) + z * (2 * c(2) + z * (3 * c(3) + z * 4 * c(4))); };
 
   constexpr int kGrid = 401;
-  std::vector<double> g(kGrid);
-  int j_max = 0;
+  std::vector<double> grid(kGrid), value(kGrid), g(kGrid);
   for (int j = 0; j < kGrid; ++j) {
-    g[size_t(j)] = std::abs(grad(-1.0 + 2.0 * j / (kGrid - 1)));
+    const double z = -1.0 + 2.0 * j / (kGrid - 1);
+    grid[size_t(j)] = mid + half * z;
+    value[size_t(j)] = poly(z);
+    g[size_t(j)] = grad(z);
+  }
+  return select_segment(grid, value, g, fraction, *pmin_it, *pmax_it);
+}
+
+SaturationRange select_segment(std::span<const double> grid, std::span<const double> value,
+                               std::span<const double> gradient, double fraction, double p_min,
+                               double p_max) {
+  const int n = int(grid.size());
+  if (n < 2 || value.size() != grid.size() || gradient.size() != grid.size()) {
+    throw Error("select_segment: need >= 2 grid points with a value and a gradient each, got " +
+                std::to_string(grid.size()) + ", " + std::to_string(value.size()) + " and " +
+                std::to_string(gradient.size()));
+  }
+  std::vector<double> g(static_cast<size_t>(n));
+  int j_max = 0;
+  for (int j = 0; j < n; ++j) {
+    g[size_t(j)] = std::abs(gradient[size_t(j)]);
     if (g[size_t(j)] > g[size_t(j_max)]) j_max = j;
   }
+  SaturationRange r;
   const double limit = fraction * g[size_t(j_max)];
-  int j_hi = kGrid - 1, j_lo = 0;
-  for (int j = j_max; j < kGrid; ++j) {
+  int j_hi = n - 1, j_lo = 0;
+  for (int j = j_max; j < n; ++j) {
     if (g[size_t(j)] < limit) { j_hi = j, r.upper_found = true; break; }
   }
   for (int j = j_max; j >= 0; --j) {
     if (g[size_t(j)] < limit) { j_lo = j, r.lower_found = true; break; }
   }
-  auto z_of = [](int j) { return -1.0 + 2.0 * j / (kGrid - 1); };
-  r.f_lo = mid + half * z_of(j_lo);
-  r.f_hi = mid + half * z_of(j_hi);
+  r.f_lo = grid[size_t(j_lo)];
+  r.f_hi = grid[size_t(j_hi)];
   // Where no limit is found, the pixel's extreme intensity on that side stands in.
-  const bool rising = poly(z_of(j_hi)) >= poly(z_of(j_lo));
-  r.p_lo = r.lower_found ? poly(z_of(j_lo)) : (rising ? *pmin_it : *pmax_it);
-  r.p_hi = r.upper_found ? poly(z_of(j_hi)) : (rising ? *pmax_it : *pmin_it);
+  const bool rising = value[size_t(j_hi)] >= value[size_t(j_lo)];
+  r.p_lo = r.lower_found ? value[size_t(j_lo)] : (rising ? p_min : p_max);
+  r.p_hi = r.upper_found ? value[size_t(j_hi)] : (rising ? p_max : p_min);
   return r;
 }
 

@@ -35,9 +35,20 @@ struct SaturationRange {
 };
 
 // `force` is the swept force component (fz for a cone grid), `intensity` the pixel's
-// value in each sample; both of the same length >= 6. `fraction` is 0.2 in 002.
+// value in each sample; both of the same length >= 6. `fraction` is 0.2 in 002. The curve
+// is 002's polynomial; estimator/response_curve.h selects on 001's sigmoid or LWLS curve.
 SaturationRange detect_saturation(std::span<const double> force, std::span<const double> intensity,
                                   double fraction = 0.2);
+
+// The segment selection of detect_saturation on any fitted curve (001 §IV-B, 002 §3.2):
+// `grid` ascending forces [N], `value` and `gradient` the curve and its derivative there
+// (intensity; intensity per N, or any fixed positive multiple of it). Walks down and up
+// from the grid point of maximum |gradient| to the first point where |gradient| falls
+// below fraction · maximum; p_min, p_max (the pixel's extreme intensities) stand in where
+// no limit is found. A curve whose gradient is zero everywhere finds neither limit.
+SaturationRange select_segment(std::span<const double> grid, std::span<const double> value,
+                               std::span<const double> gradient, double fraction, double p_min,
+                               double p_max);
 
 // Marks the samples the linear fit of this pixel uses (keep[i] = 1). Returns the count.
 int select_samples(SaturationMethod method, const SaturationRange& range,

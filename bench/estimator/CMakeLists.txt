@@ -1,1 +1,2 @@
 nf_add_bench(bench_estimator SOURCES bench_estimator.cpp LIBS nf_estimator nf_phantom)
+nf_add_bench(bench_response_curve SOURCES bench_response_curve.cpp LIBS nf_estimator)

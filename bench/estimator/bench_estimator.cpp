@@ -5,7 +5,8 @@
 //   BM_PredictMethod       per-frame prediction (registered vector in, force + covariance out)
 //                          per fit method at 20×20 and 50×50: 002-robust (also 002, cv:
 //                          the same predictor), 001-linear, lag (predictor + causal lag
-//                          compensation), poly (Levenberg–Marquardt, gated)
+//                          compensation, AdaptiveLagCompensator), poly (Levenberg–Marquardt, gated)
+//   BM_LagNoiseFit         fit_lag_noise on 300 frames (the live refit) and 3000 (offline)
 // Per-frame benchmarks also report p50/p99 of individual iterations as counters.
 #include <benchmark/benchmark.h>
 
@@ -146,7 +147,8 @@ void BM_PredictMethod(benchmark::State& state) {
   if (method == 3) o.gate = true;
   const LinearModel m = method == 3 ? fit_poly(d.P, d.F, side, side, o) : fit_linear(d.P, d.F, side, side, o);
   const Predictor pred(m);
-  LagCompensator lag({.tau_s = 0.2, .q_n2_per_s = Eigen::Vector3d::Constant(2.0), .max_gap_s = 0.2});
+  // The live path's compensator: refits q every 150 frames (amortised into the figures).
+  AdaptiveLagCompensator lag({.tau_s = 0.2, .q_n2_per_s = Eigen::Vector3d::Constant(2.0), .max_gap_s = 2.0});
   std::vector<Eigen::VectorXd> frames;
   for (int i = 0; i < 64; ++i) frames.push_back(d.P.row(i * 17 % d.P.rows()).transpose());
   std::vector<double> us;
@@ -170,6 +172,33 @@ BENCHMARK(BM_PredictMethod)
     ->Unit(benchmark::kMicrosecond)
     ->Repetitions(3)
     ->ReportAggregatesOnly(false);
+
+// fit_lag_noise: the live refit (300 frames, every 150 frames) and an offline 30 fps
+// validation stream (3000 frames). Predictions from a random walk through the lag.
+void BM_LagNoiseFit(benchmark::State& state) {
+  const int n = int(state.range(0));
+  const double h = 1.0 / 30, tau = 0.2, alpha = std::exp(-h / tau);
+  std::mt19937 rng(3);
+  std::normal_distribution<double> g(0, 1);
+  Eigen::MatrixXd Z(n, 3), V = Eigen::MatrixXd::Constant(n, 3, 0.01);
+  std::vector<double> t(static_cast<size_t>(n));
+  Eigen::Vector3d f = Eigen::Vector3d::Zero(), st = Eigen::Vector3d::Zero();
+  for (int i = 0; i < n; ++i) {
+    t[size_t(i)] = i * h;
+    for (int a = 0; a < 3; ++a) {
+      f(a) += std::sqrt(2.0 * h) * g(rng);
+      st(a) = alpha * st(a) + (1 - alpha) * f(a);
+      Z(i, a) = st(a) + 0.1 * g(rng);
+    }
+  }
+  const LagSettings ls{.tau_s = tau, .q_n2_per_s = Eigen::Vector3d::Ones(), .max_gap_s = 2.0};
+  for (auto _ : state) {
+    const LagNoise r = fit_lag_noise(t, Z, V, ls);
+    benchmark::DoNotOptimize(r.q_n2_per_s.data());
+  }
+  state.SetLabel(std::to_string(n) + " frames");
+}
+BENCHMARK(BM_LagNoiseFit)->Arg(300)->Arg(3000)->Unit(benchmark::kMillisecond);
 
 // Reference: the cheapest possible "registration", a plain area resize of the whole frame.
 void BM_PlainResize(benchmark::State& state) {

@@ -146,7 +146,7 @@ int main(int argc, char** argv) {
   fit->add_option("SESSION", fit_in, "HDF5 session file or import directory")->required();
   fit->add_option("-o,--output", fit_out, "Model file to write (MODEL.h5)")->required();
   fit->add_option("--resolution", resolution, "Registered image size ROWSxCOLS")->capture_default_str();
-  fit->add_option("--method", method_name, "Fit method: 002 (the maglev paper as written), 002-robust, lag, cv, lag-cv or auto (docs/accuracy.md)")
+  fit->add_option("--method", method_name, "Fit method: 002 (the maglev paper as written), 002-robust, lag, cv, lag-cv, 001-sigmoid, 001-lwls or auto (docs/accuracy.md)")
       ->capture_default_str();
   fit->add_option("--saturation", saturation, "Override the method's saturation handling: none, 002, force-range");
   fit->add_option("--covariance", covariance, "Override the method's weight matrix: images, residual, shrunk");
@@ -186,6 +186,11 @@ int main(int argc, char** argv) {
   rep->add_option("--ticks", rep_ticks,
                   "A calibration run's tick log (SESSION.ticks.csv): adds the force-tracking section")
       ->check(CLI::ExistingFile);
+  std::string rep_study, rep_sizes;
+  rep->add_option("--resolution-study", rep_study,
+                  "Calibration session to refit at each size (the model's method) for the resolution study section")
+      ->check(CLI::ExistingPath);
+  rep->add_option("--resolutions", rep_sizes, "Sizes N of the study's N×N images (default 5,10,15,20,30,40,50)");
   add_common(rep, c, true);
 
   nf::cli::DaemonCommands daemon_commands(app);
@@ -230,12 +235,29 @@ int main(int argc, char** argv) {
     if (*val || *rep) {
       const std::string& mp = *val ? val_model : rep_model;
       const std::string& sp = *val ? val_session : rep_session;
+      if (*rep && !rep_sizes.empty() && rep_study.empty()) {
+        throw Error("--resolutions needs --resolution-study CALIBRATION_SESSION");
+      }
+      const std::vector<int> study_sizes =
+          rep_sizes.empty() ? offline::default_study_sizes() : offline::parse_study_sizes(rep_sizes);
       const ModelFile mf = read_model(mp);
       session::Session s = open_verbose(sp, c.quiet);
       offline::FrameSet fs = register_verbose(s, mf.registration, c);
       const offline::Validation v = offline::validate(mf, fs);
       if (*rep) {
-        offline::write_report(rep_out, mf, v, sp, mp, rep_ticks);
+        std::optional<offline::ResolutionStudy> study;
+        if (!rep_study.empty()) {
+          // The method the model was fitted with; for auto, what auto chose at its size.
+          std::string name = mf.provenance.value("chosen_method", mf.method);
+          offline::Method m = offline::parse_method(name);
+          const session::Session cal = open_verbose(rep_study, c.quiet);
+          cli::TerminalProgress bar("resolution study", !c.quiet);
+          study = offline::resolution_study(cal, s, m, mf.registration, c.pairing(), study_sizes, c.threads,
+                                            [&](size_t d, size_t t) { bar(d, t); });
+          bar.finish();
+        }
+        offline::write_report(rep_out, mf, v, sp, mp, rep_ticks, study ? &*study : nullptr);
+        if (study) std::printf("%s", offline::resolution_table(*study).c_str());
         std::printf("%s", offline::rms_table(v, "Validation of " + mp + " on " + sp).c_str());
         std::printf("wrote %s/index.html\n", rep_out.c_str());
         return 0;

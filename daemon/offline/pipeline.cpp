@@ -101,7 +101,7 @@ FrameSet register_session(const session::Session& s, const RegistrationSettings&
 }
 
 std::vector<std::string> method_names() {
-  return {"002", "002-robust", "lag", "cv", "lag-cv", "poly", "lag-poly", "001-linear", "auto"};
+  return {"002", "002-robust", "lag", "cv", "lag-cv", "poly", "lag-poly", "001-linear", "001-sigmoid", "001-lwls", "auto"};
 }
 
 Method parse_method(const std::string& name) {
@@ -115,8 +115,12 @@ Method parse_method(const std::string& name) {
   m.options.saturation = SaturationMethod::force_range;
   m.options.covariance = CovarianceMethod::shrunk;
   if (name == "002-robust") return m;
-  if (name == "001-linear") {
+  if (name == "001-linear" || name == "001-sigmoid" || name == "001-lwls") {
     m.options.min_correlation = 0.8;  // 001 §V
+    // 001 §IV-B: the transducing range from the sigmoid (eq. 3) or the LWLS curve instead
+    // of 002's polynomial (estimator/response_curve.h).
+    if (name == "001-sigmoid") m.options.curve = ResponseCurve::sigmoid;
+    if (name == "001-lwls") m.options.curve = ResponseCurve::lwls;
     // No gate: gating each frame's pixels to their fz response range was measured to hurt
     // (P01 fx 0.17 → 0.62 N, docs/accuracy.md); the range restricts the fit only.
     return m;
@@ -144,6 +148,9 @@ int cov_block(Eigen::Index frames) {
 const std::vector<double> kLambdaGrid = {0.02, 0.05, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0};
 const std::vector<double> kTauGrid = {0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45};
 constexpr double kStreamRate_hz = 30;  // the camera rate the compensation's q is set for
+// Frames at most this far apart are a camera stream (30 fps, with a few dropped frames)
+// for the "during ramps" figures; hold-end sequences (~0.5 s) are not.
+constexpr double kCameraStreamGap_s = 0.2;
 
 std::vector<double> seconds(const std::vector<int64_t>& t_ns, int64_t t0) {
   std::vector<double> t(t_ns.size());
@@ -325,6 +332,7 @@ ModelFile fit(const FrameSet& fs, const RegistrationSettings& reg, const Method&
       {"frames_uncovered", fs.n_uncovered},
       {"method", method.name},
       {"saturation", to_string(method.options.saturation)},
+      {"response_curve", to_string(method.options.curve)},
       {"covariance", to_string(method.options.covariance)},
       {"shrinkage", mf.model.shrinkage},
       {"shrinkage_by", cv ? "cross-validation" : "analytic"},
@@ -385,11 +393,11 @@ Validation validate(const ModelFile& model, const FrameSet& fs) {
   v.mean_gated /= double(k);
   const Eigen::MatrixXd err = v.predicted - v.measured;
   const Eigen::MatrixXd err_raw = v.predicted_raw - v.measured;
-  if (is_stream(seconds(v.t_ns, v.t_ns.front()), model.lag.max_gap_s)) {
+  if (is_stream(seconds(v.t_ns, v.t_ns.front()), kCameraStreamGap_s)) {
     std::vector<Eigen::Index> ramp;
     for (Eigen::Index i = 1; i < k; ++i) {
       const double gap = double(v.t_ns[size_t(i)] - v.t_ns[size_t(i - 1)]) * 1e-9;
-      if (gap <= model.lag.max_gap_s && (v.measured.row(i) - v.measured.row(i - 1)).norm() > 0.05) ramp.push_back(i);
+      if (gap <= kCameraStreamGap_s && (v.measured.row(i) - v.measured.row(i - 1)).norm() > 0.05) ramp.push_back(i);
     }
     v.n_ramp = ramp.size();
     for (int a = 0; a < 3 && !ramp.empty(); ++a) {
@@ -440,22 +448,28 @@ bool predict_all(const ModelFile& model, const FrameSet& fs, Eigen::MatrixXd& F,
     if (cov) *cov = std::move(C);
     return false;
   }
-  // The smoother is tuned on the model's own variance (its q against r); the calibration
-  // factor is applied to its posterior, so it scales the reported uncertainty without
-  // changing how hard the stream is smoothed. Flagged frames enter as no measurement.
+  // The smoother runs on the model's own variance (the calibration factor taken out: it
+  // was fitted to errors against the measured force, which contain the lag residue the
+  // smoother removes) with the force random-walk intensity fitted to this sequence's own
+  // predictions (fit_lag_noise: maximum likelihood, no measured force). Its posterior is
+  // the compensated prediction's variance. Flagged frames enter as no measurement.
   const Eigen::RowVector3d s2 = model.model.cov_scale.cwiseAbs2().transpose();
   Eigen::MatrixXd Zs = Z, Zv = Zvar;
   for (Eigen::Index i = 0; i < k; ++i) {
     if (Z.row(i).allFinite()) {
       Zv.row(i) = Zvar.row(i).cwiseQuotient(s2);
     } else {
-      Zs.row(i).setZero();
-      Zv.row(i).setConstant(1e12);
+      Zs.row(i).setConstant(NAN);
+      Zv.row(i).setConstant(NAN);
     }
   }
-  smooth_lag(t, Zs, Zv, model.lag, F, Fvar);
+  LagSettings ls = model.lag;
+  ls.q_n2_per_s = fit_lag_noise(t, Zs, Zv, model.lag).q_n2_per_s;
   for (Eigen::Index i = 0; i < k; ++i) {
-    Fvar.row(i) = Fvar.row(i).cwiseProduct(s2);
+    if (!Zs.row(i).allFinite()) Zs.row(i).setZero(), Zv.row(i).setConstant(1e12);
+  }
+  smooth_lag(t, Zs, Zv, ls, F, Fvar);
+  for (Eigen::Index i = 0; i < k; ++i) {
     if (!Z.row(i).allFinite()) F.row(i).setConstant(NAN), Fvar.row(i).setConstant(NAN);
   }
   if (cov) {

@@ -55,6 +55,10 @@ FrameSet register_session(const session::Session& s, const RegistrationSettings&
 //   lag-poly    poly fitted against the lagged force, lag-compensated like lag
 //   001-linear  001 §V: pixels whose fit on their response range has r < 0.8 get no
 //               weight (001 eq. 14), GLS (001 eq. 18) on the rest
+//   001-sigmoid 001-linear with each pixel's transducing range from a fitted sigmoid
+//               (001 eq. 3, §IV-B) instead of 002's 4th-order polynomial
+//   001-lwls    001-linear with the range from the locally weighted least-squares curve
+//               (001 §IV-B; Gaussian kernel K_w = 0.75 N, estimator/response_curve.h)
 //   auto        lag when the lagged force explains the calibration images > 10 % better,
 //               CV λ when it beats the analytic one, then the linear or the quadratic
 //               response, whichever has the lower 5-fold CV RMS against the measured

@@ -48,7 +48,7 @@ std::string rms_table(const Validation& v, const std::string& title) {
 
 void write_report(const std::filesystem::path& dir, const ModelFile& model, const Validation& v,
                   const std::string& session_path, const std::string& model_path,
-                  const std::filesystem::path& tick_log) {
+                  const std::filesystem::path& tick_log, const ResolutionStudy* resolution) {
   namespace fs = std::filesystem;
   const fs::path tmp = dir.string() + ".tmp-" + std::to_string(getpid());
   fs::remove_all(tmp);
@@ -122,6 +122,20 @@ void write_report(const std::filesystem::path& dir, const ModelFile& model, cons
         tracking_html = std::string("<h2>Force tracking</h2><p>not available: ") + e.what() + "</p>\n";
       }
     }
+    // Accuracy against the registered size, refitted on the calibration session.
+    std::string resolution_md, resolution_html;
+    if (resolution) {
+      std::ofstream(tmp / "resolution.json") << to_json(*resolution).dump(2) << "\n";
+      const std::string rt = resolution_table(*resolution);
+      if (!resolution->points.empty()) plot_resolution(*resolution, tmp / "resolution.png");
+      const std::string img = resolution->points.empty() ? "" : "resolution.png";
+      resolution_md = "\n## Resolution study\n\nThe calibration session refitted with " + resolution->method +
+                      " at each size and validated on this session.\n\n" + rt +
+                      (img.empty() ? "" : "\n![resolution](resolution.png)\n");
+      resolution_html = "<h2>Resolution study</h2><p>The calibration session refitted with " + resolution->method +
+                        " at each size and validated on this session.</p><pre>" + rt + "</pre>" +
+                        (img.empty() ? "" : "<img src=resolution.png>") + "\n";
+    }
     const std::string table = rms_table(v, "Validation of " + model_path + " on " + session_path);
     std::ofstream md(tmp / "report.md");
     md << "# nailforce validation report\n\n"
@@ -131,7 +145,8 @@ void write_report(const std::filesystem::path& dir, const ModelFile& model, cons
        << "- subject: " << model.provenance.value("subject", std::string("?")) << "\n"
        << "- force frame and units: docs/force-frame.md (newtons)\n\n"
        << table << "\n"
-       << "![fx](fx.png)\n![fy](fy.png)\n![fz](fz.png)\n![scatter](scatter.png)\n" << tracking_md;
+       << "![fx](fx.png)\n![fy](fy.png)\n![fz](fz.png)\n![scatter](scatter.png)\n" << tracking_md
+       << resolution_md;
     std::ofstream html(tmp / "index.html");
     html << "<!doctype html><meta charset=utf-8><title>nailforce report</title>"
             "<style>body{font-family:sans-serif;margin:2em}td,th{padding:2px 10px;text-align:right}"
@@ -146,7 +161,7 @@ void write_report(const std::filesystem::path& dir, const ModelFile& model, cons
            << pct(v.within_2sigma[a]) << "</td></tr>";
     }
     html << "</table><img src=fx.png><br><img src=fy.png><br><img src=fz.png><br><img src=scatter.png>\n"
-         << tracking_html;
+         << tracking_html << resolution_html;
   } catch (...) {
     fs::remove_all(tmp);
     throw;

@@ -101,6 +101,7 @@ DaemonConfig parse_config(const toml::table& t, const std::filesystem::path& sou
     c.estimator.max_quality = s.number("max_quality", 4, 0, 1e9);
     c.estimator.frame_queue = int(s.integer("frame_queue", 4, 1, 64));
     c.estimator.coverage_wait_ms = int(s.integer("coverage_wait_ms", 40, 0, 1000));
+    c.estimator.lag_compensation = s.boolean("lag_compensation", true);
     s.finish();
   }
   {

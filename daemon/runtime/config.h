@@ -32,6 +32,7 @@ struct EstimatorConfig {
   double max_quality = 4;         // residual quality above this is flagged residual_ok=false
   int frame_queue = 4;            // frames waiting for the estimator (drop-oldest)
   int coverage_wait_ms = 40;      // wait at most this for force samples to cover a window
+  bool lag_compensation = true;   // lag models: publish the lag-compensated force
 };
 
 struct SocketConfig {

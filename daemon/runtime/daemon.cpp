@@ -77,6 +77,9 @@ nlohmann::json prediction_json(const FrameResult& r) {
       for (int k = 0; k < 3; ++k) cov.push_back(num_or_null(r.cov(i, k)));
     j["cov"] = cov;
     j["quality"] = num_or_null(r.quality);
+    j["lag_compensated"] = r.lag_compensated;
+    j["force_raw"] = r.lag_compensated ? nlohmann::json{r.force_raw[0], r.force_raw[1], r.force_raw[2]}
+                                       : nlohmann::json(nullptr);
   } else {
     j["force"] = nullptr;
     j["cov"] = nullptr;
@@ -168,6 +171,7 @@ const std::set<std::string>& reloadable_keys() {
   static const std::set<std::string> k = {
       "daemon.log_level",          "estimator.model",         "estimator.max_quality",
       "estimator.max_gap_ms",      "estimator.half_window_ms", "estimator.coverage_wait_ms",
+      "estimator.lag_compensation",
       "server.client_queue",       "server.max_line_bytes",   "server.status_interval_ms",
       "server.max_clients",        "recorder.flush_interval_ms", "recorder.deflate",
       "recorder.session_dir"};
@@ -492,6 +496,7 @@ void Daemon::Impl::reload() {
   cfg.estimator.max_gap_ms = n.estimator.max_gap_ms;
   cfg.estimator.half_window_ms = n.estimator.half_window_ms;
   cfg.estimator.coverage_wait_ms = n.estimator.coverage_wait_ms;
+  cfg.estimator.lag_compensation = n.estimator.lag_compensation;
   cfg.server.client_queue = n.server.client_queue;
   cfg.server.max_line_bytes = n.server.max_line_bytes;
   cfg.server.status_interval_ms = n.server.status_interval_ms;

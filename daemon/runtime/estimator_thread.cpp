@@ -104,6 +104,8 @@ FrameResult EstimatorThread::process(const camera::Frame& f) {
   if (m != current_) {
     current_ = m;
     registrar_.reset();
+    lag_.reset();
+    if (m && m->file.lag.tau_s > 0) lag_ = std::make_unique<AdaptiveLagCompensator>(m->file.lag);
     if (m) {
       registrar_ = std::make_unique<Registrar>(m->file.registration);
       registered_.resize(m->file.model.pixels());
@@ -138,6 +140,17 @@ FrameResult EstimatorThread::process(const camera::Frame& f) {
         r.force = p.f;
         r.cov = p.cov;
         r.quality = p.quality;
+        if (lag_ && cfg.lag_compensation) {
+          // On the model's own variance, as offline (pipeline.cpp predict_all).
+          const Eigen::Vector3d s2 = current_->file.model.cov_scale.cwiseAbs2();
+          Force3 fc;
+          Eigen::Vector3d fv;
+          lag_->update(double(f.mid_exposure_t_ns) * 1e-9, p.f, p.cov.diagonal().cwiseQuotient(s2), fc, fv);
+          r.force_raw = p.f;
+          r.force = fc;
+          r.cov = fv.asDiagonal();
+          r.lag_compensated = true;
+        }
         r.flags |= kFlagUsable;
         if (p.f[2] >= current_->fz_lo_n - 0.5 && p.f[2] <= current_->fz_hi_n + 0.5) r.flags |= kFlagInRange;
         if (p.quality <= cfg.max_quality) r.flags |= kFlagResidualOk;

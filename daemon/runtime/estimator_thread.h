@@ -23,6 +23,7 @@
 #include "daemon/runtime/spsc_ring.h"
 #include "drivers/camera/frame.h"
 #include "drivers/clock.h"
+#include "estimator/dynamics.h"
 #include "estimator/registration.h"
 #include "estimator/direction/classifier.h"
 
@@ -86,6 +87,7 @@ class EstimatorThread {
   std::vector<ForceSample> history_;  // sorted by t_ns, the last ~2 s
   std::shared_ptr<const LoadedModel> current_;
   std::unique_ptr<Registrar> registrar_;
+  std::unique_ptr<AdaptiveLagCompensator> lag_;  // the current model's, when it has a lag
   Eigen::VectorXd registered_;
   uint64_t seq_ = 0;
   std::atomic<uint64_t> frames_{0}, predicted_{0}, uncovered_{0}, unregistered_{0};

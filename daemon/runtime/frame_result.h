@@ -48,6 +48,11 @@ struct FrameResult {
   Eigen::Vector3d force = Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());  // [N]
   Eigen::Matrix3d cov = Eigen::Matrix3d::Constant(std::numeric_limits<double>::quiet_NaN());    // [N²]
   double quality = std::numeric_limits<double>::quiet_NaN();
+  // Lag models (001 §VIII): `force` is lag-compensated (estimator/dynamics.h,
+  // AdaptiveLagCompensator; cov its per-axis posterior) and force_raw the model's own
+  // estimate, the tissue state the image shows. Otherwise force_raw is NaN.
+  bool lag_compensated = false;
+  Eigen::Vector3d force_raw = Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());  // [N]
   std::string failure;          // why there is no prediction ("" when there is)
   std::string model_id;         // "" without a model
   DirectionOutput direction;

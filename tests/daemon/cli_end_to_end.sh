@@ -45,4 +45,31 @@ test "$(wc -l < "$tmp/p.csv")" -eq 201
 "$nf" report -q "$tmp/model.h5" "$tmp/valid" -o "$tmp/report" > /dev/null
 for f in index.html report.md rms.json fx.png fy.png fz.png scatter.png; do test -s "$tmp/report/$f"; done
 head -c 8 "$tmp/report/fx.png" | od -An -c | grep -q "P   N   G"
+
+# report with the resolution study (issue 3): the calibration session refitted at 5x5 and
+# 20x20 with the model's method; the 20x20 refit is the model itself, so its RMS must be
+# the validation's, and 5x5 must be worse on every axis.
+"$nf" report -q "$tmp/model.h5" "$tmp/valid" -o "$tmp/report2" --resolution-study "$tmp/calib.h5" \
+  --resolutions 20,5 > /dev/null
+for f in resolution.json resolution.png; do test -s "$tmp/report2/$f"; done
+grep -q "## Resolution study" "$tmp/report2/report.md"
+python3 - "$tmp/report2/resolution.json" "$tmp/v.json" <<'PY'
+import json, sys
+st, v = json.load(open(sys.argv[1])), json.load(open(sys.argv[2]))
+assert [p["size"] for p in st["points"]] == [5, 20], st
+p5, p20 = st["points"]
+for a in ("fx", "fy", "fz"):
+    assert abs(p20["rms_" + a] - v["rms_" + a]) < 1e-9, (a, p20, v)
+    assert p5["rms_" + a] > p20["rms_" + a], (a, p5, p20)
+print("resolution study: 5x5 rms %.3f/%.3f/%.3f, 20x20 %.3f/%.3f/%.3f N" % tuple(
+    [p5["rms_" + a] for a in ("fx", "fy", "fz")] + [p20["rms_" + a] for a in ("fx", "fy", "fz")]))
+PY
+set +e
+err=$("$nf" report -q "$tmp/model.h5" "$tmp/valid" -o "$tmp/report3" --resolution-study "$tmp/calib.h5" \
+  --resolutions 5,x 2>&1)
+rc=$?
+set -e
+test "$rc" -eq 1
+echo "$err" | grep -q "'x' in '5,x': expected sizes N"
+test ! -e "$tmp/report3"
 echo "end-to-end OK"

@@ -168,9 +168,138 @@ TEST(Dynamics, SmootherRestartsAtGapsAndIsStreamDetectsHoldEndSessions) {
   Eigen::MatrixXd Z = Eigen::MatrixXd::Random(50, 3), V = Eigen::MatrixXd::Constant(50, 3, 0.01);
   LagSettings ls;
   ls.tau_s = 0.2;
+  ls.max_gap_s = 0.2;
   Eigen::MatrixXd Fs, Fv;
   smooth_lag(hold_end, Z, V, ls, Fs, Fv);
   EXPECT_LT((Fs - Z).cwiseAbs().maxCoeff(), 1e-12);
+}
+
+TEST(Dynamics, RandomWalkIntensityIsRecoveredFromThePredictionsAlone) {
+  // Simulated from the filter's own model at 30 fps: f a random walk of intensity q per
+  // axis, s its lag (force held over each frame interval), z = s + noise of variance r.
+  const double tau = 0.2, h = 1.0 / 30, alpha = std::exp(-h / tau);
+  const Eigen::Vector3d q_true(0.3, 3.0, 30.0);
+  const double r = 0.01;
+  const int n = 4000;
+  std::mt19937 rng(11);
+  std::normal_distribution<double> g(0, 1);
+  Eigen::MatrixXd Z(n, 3), V = Eigen::MatrixXd::Constant(n, 3, r);
+  Eigen::Vector3d f = Eigen::Vector3d::Zero(), st = Eigen::Vector3d::Zero();
+  for (int i = 0; i < n; ++i) {
+    for (int a = 0; a < 3; ++a) {
+      f(a) += std::sqrt(q_true(a) * h) * g(rng);
+      st(a) = alpha * st(a) + (1 - alpha) * f(a);
+      Z(i, a) = st(a) + std::sqrt(r) * g(rng);
+    }
+  }
+  Z(100, 1) = NAN;  // a flagged frame is no measurement
+  LagSettings ls;
+  ls.tau_s = tau;
+  const LagNoise nz = fit_lag_noise(times(n, h), Z, V, ls);
+  EXPECT_GE(nz.innovations, n - 3);
+  for (int a = 0; a < 3; ++a) {
+    EXPECT_NEAR(std::log10(nz.q_n2_per_s(a)), std::log10(q_true(a)), 0.1) << "axis " << a;
+    EXPECT_TRUE(std::isfinite(nz.nll(a)));
+  }
+  // Too few frames: the axis keeps the settings' q.
+  ls.q_n2_per_s << 7, 8, 9;
+  EXPECT_EQ(fit_lag_noise(times(5, h), Z.topRows(5), V.topRows(5), ls).q_n2_per_s, ls.q_n2_per_s);
+  EXPECT_THROW(fit_lag_noise(times(n, h), Z, V.topRows(10), ls), Error);
+  ls.tau_s = 0;
+  EXPECT_THROW(fit_lag_noise(times(n, h), Z, V, ls), Error);
+}
+
+TEST(Dynamics, HoldEndSequencesAreCompensatedWithTheFittedIntensity) {
+  // One frame at the end of each 0.4 s hold after a 0.1 s ramp (the 002 protocol), random
+  // setpoints: a frame still shows e^(−0.4/τ)·(τ/0.1)(e^(0.1/τ) − 1) ≈ 18 % of the last
+  // step at τ = 0.25 s. The filter's model (force held over the interval) is close enough
+  // to remove most of it.
+  const double tau = 0.25, hold = 0.4, ramp = 0.1;
+  const int points = 300;
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<double> u(-4, 4);
+  std::normal_distribution<double> g(0, 1);
+  // The force at 1 kHz through the lag, sampled at the hold ends.
+  std::vector<double> ft;
+  std::vector<Eigen::Vector3d> fv;
+  Eigen::Vector3d prev = Eigen::Vector3d::Zero();
+  for (int p = 0; p < points; ++p) {
+    Eigen::Vector3d next(u(rng), u(rng), 5 + u(rng));
+    for (int j = 0; j < 500; ++j) {
+      const double tj = p * (hold + ramp) + j * 1e-3, w = std::min(1.0, j * 1e-3 / ramp);
+      ft.push_back(tj);
+      fv.push_back(prev + w * (next - prev));
+    }
+    prev = next;
+  }
+  Eigen::MatrixXd F(Eigen::Index(fv.size()), 3);
+  for (size_t i = 0; i < fv.size(); ++i) F.row(Eigen::Index(i)) = fv[i].transpose();
+  const Eigen::MatrixXd S = lag_first_order(ft, F, tau);
+  std::vector<double> t;
+  Eigen::MatrixXd Z(points, 3), Ftrue(points, 3);
+  for (int p = 0; p < points; ++p) {
+    const Eigen::Index i = Eigen::Index(p) * 500 + 499;
+    t.push_back(ft[size_t(i)]);
+    Ftrue.row(p) = F.row(i);
+    for (int a = 0; a < 3; ++a) Z(p, a) = S(i, a) + 0.05 * g(rng);
+  }
+  const Eigen::MatrixXd V = Eigen::MatrixXd::Constant(points, 3, 0.05 * 0.05);
+  LagSettings ls;
+  ls.tau_s = tau;
+  ls.q_n2_per_s.setConstant(0.05);  // a calibration grid's small steps: far too small here
+  ASSERT_TRUE(is_stream(t, ls.max_gap_s));
+  Eigen::MatrixXd Fs, Fv, Fc, Fcv;
+  smooth_lag(t, Z, V, ls, Fs, Fv);  // with the calibration's q
+  ls.q_n2_per_s = fit_lag_noise(t, Z, V, ls).q_n2_per_s;
+  smooth_lag(t, Z, V, ls, Fc, Fcv);
+  auto rms = [&](const Eigen::MatrixXd& X) { return std::sqrt((X - Ftrue).squaredNorm() / (3.0 * points)); };
+  const double raw = rms(Z), fitted = rms(Fc), calibration_q = rms(Fs);
+  EXPECT_GT(raw, 0.4);               // the lag residue dominates the 0.05 N noise
+  EXPECT_LT(fitted, 0.45 * raw);     // most of it removed
+  EXPECT_LT(fitted, 0.5 * calibration_q);  // the small q smooths the steps away
+  EXPECT_GT(ls.q_n2_per_s.minCoeff(), 1.0);
+}
+
+TEST(Dynamics, AdaptiveCompensatorLearnsTheSessionsIntensityAndTracksBetter) {
+  // A live stream whose force wanders 100× faster than the calibration's q says.
+  const double tau = 0.25, h = 1.0 / 30, alpha = std::exp(-h / tau), r = 0.004;
+  const int n = 3000;
+  std::mt19937 rng(21);
+  std::normal_distribution<double> g(0, 1);
+  LagSettings ls;
+  ls.tau_s = tau;
+  ls.q_n2_per_s.setConstant(0.05);
+  LagCompensator fixed(ls);
+  AdaptiveLagCompensator adaptive(ls, 300, 150);
+  Eigen::Vector3d f = Eigen::Vector3d::Zero(), st = Eigen::Vector3d::Zero();
+  double se_fixed = 0, se_adaptive = 0, se_raw = 0;
+  int scored = 0;
+  for (int i = 0; i < n; ++i) {
+    Force3 z;
+    for (int a = 0; a < 3; ++a) {
+      f(a) += std::sqrt(5.0 * h) * g(rng);
+      st(a) = alpha * st(a) + (1 - alpha) * f(a);
+      z(a) = st(a) + std::sqrt(r) * g(rng);
+    }
+    const Eigen::Vector3d zv = Eigen::Vector3d::Constant(r);
+    Force3 f1, f2;
+    Eigen::Vector3d v1, v2;
+    fixed.update(i * h, z, zv, f1, v1);
+    adaptive.update(i * h, z, zv, f2, v2);
+    if (i >= 600) {  // after the first refits
+      se_fixed += (f1 - f).squaredNorm(), se_adaptive += (f2 - f).squaredNorm(), se_raw += (z - f).squaredNorm();
+      ++scored;
+    }
+  }
+  EXPECT_GE(adaptive.refits(), 10);
+  for (int a = 0; a < 3; ++a) EXPECT_NEAR(std::log10(adaptive.intensity()(a)), std::log10(5.0), 0.3) << a;
+  EXPECT_LT(se_adaptive, 0.6 * se_fixed);
+  EXPECT_LT(se_adaptive, 0.6 * se_raw);
+  // Time going backwards starts a new stream instead of throwing.
+  Force3 fo;
+  Eigen::Vector3d vo;
+  EXPECT_NO_THROW(adaptive.update(0.0, Force3::Zero(), Eigen::Vector3d::Constant(r), fo, vo));
+  EXPECT_NEAR(fo.norm(), 0.0, 1e-12);
 }
 
 TEST(Dynamics, TauIsRecoveredFromHoldEndFramesByFitQuality) {

@@ -50,7 +50,7 @@ TEST(ModelFile, LagModelIsOptionalAndRoundTrips) {
   const ModelFile out = read_model(d.p / "lag.h5");
   EXPECT_DOUBLE_EQ(out.lag.tau_s, 0.21);
   EXPECT_EQ(out.lag.q_n2_per_s, in.lag.q_n2_per_s);
-  EXPECT_DOUBLE_EQ(out.lag.max_gap_s, 0.2);
+  EXPECT_DOUBLE_EQ(out.lag.max_gap_s, 2.0);
 }
 
 TEST(ModelFile, RoundTripsEveryField) {

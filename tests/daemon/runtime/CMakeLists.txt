@@ -8,7 +8,7 @@ add_test(NAME nailforced_model_fixture
   COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/make_model.sh $<TARGET_FILE:nailforce> $<TARGET_FILE:nailforce-phantom> ${NF_DAEMON_TEST_DIR})
 set_tests_properties(nailforced_model_fixture PROPERTIES FIXTURES_SETUP nailforced_model TIMEOUT 120)
 
-foreach(t ConfigTest NotifyTest ClientsTest ClientExamplesTest RecordingTest CrashTest ReloadTest
+foreach(t ConfigTest NotifyTest ClientsTest ClientExamplesTest RecordingTest LiveLagTest CrashTest ReloadTest
         SocketActivationTest SoakTest)
   add_test(NAME nailforced_${t}
     COMMAND python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_nailforced.py $<TARGET_FILE:nailforced> $<TARGET_FILE:nailforce>

@@ -489,6 +489,69 @@ print(n)
         self.assertEqual(dm.stop(), 0)
 
 
+class LiveLagTest(Base):
+    """Issue 3: a lag model's live predictions are lag-compensated (001 §VIII) by the
+    adaptive compensator (estimator/dynamics.h), and the compensated force follows the
+    measured force better than the model's own (tissue-state) estimate on the sim rig,
+    whose images lag the force like a finger's."""
+
+    def lag_model(self):
+        path = os.path.join(self.d, "lag.h5")
+        calib = os.path.join(os.path.dirname(MODEL), "calib.h5")
+        r = subprocess.run([NAILFORCE, "fit", "-q", calib, "-o", path, "--method", "lag"],
+                           capture_output=True, text=True, timeout=120)
+        self.assertEqual(r.returncode, 0, r.stderr)
+        self.assertIn("lag tau", r.stdout)
+        return path
+
+    def collect(self, dm, n):
+        dm.wait_streaming()
+        c = Client(dm.control)
+        c.request(cmd="subscribe", topics=["predictions"])
+        out = []
+        while len(out) < n:
+            m = c.wait_type("prediction")
+            if m["force"] is not None and m["flags"]["covered"]:
+                out.append(m)
+        return out
+
+    def test_lag_model_predictions_are_compensated_and_track_better(self):
+        model = self.lag_model()
+        dm = self.start(model=model)
+        preds = self.collect(dm, 450)  # 15 s: refits of q every 150 frames
+        self.assertEqual(dm.stop(), 0)
+        self.assertTrue(all(m["lag_compensated"] for m in preds))
+        self.assertTrue(all(len(m["force_raw"]) == 3 for m in preds))
+        scored = preds[150:]  # after the first refit
+        def rms(key):
+            se = [0.0, 0.0, 0.0]
+            for m in scored:
+                for a in range(3):
+                    se[a] += (m[key][a] - m["measured"]["force"][a]) ** 2
+            return [(x / len(scored)) ** 0.5 for x in se]
+        comp, raw = rms("force"), rms("force_raw")
+        print(f"\nlive lag compensation over {len(scored)} frames: rms raw {raw[0]:.3f}/{raw[1]:.3f}/{raw[2]:.3f} "
+              f"-> compensated {comp[0]:.3f}/{comp[1]:.3f}/{comp[2]:.3f} N", file=sys.stderr)
+        for a in range(3):
+            self.assertLess(comp[a], raw[a], a)
+        # (measured here: 0.53 of the raw squared error, 0.163/0.175/0.220 -> 0.083/0.110/0.193 N)
+        self.assertLess(sum(c * c for c in comp), 0.75 * sum(r * r for r in raw))
+        # A compensated prediction's covariance is the filter's per-axis posterior.
+        cov = preds[-1]["cov"]
+        self.assertEqual([cov[1], cov[2], cov[3], cov[5], cov[6], cov[7]], [0.0] * 6)
+
+    def test_compensation_can_be_switched_off(self):
+        model = self.lag_model()
+        cfg = nftest.sim_config(SRC, self.d, model=model,
+                                replace=(("max_quality = 4.0", "max_quality = 4.0\nlag_compensation = false"),))
+        dm = Daemon(self.d, cfg)
+        self.daemons.append(dm)
+        preds = self.collect(dm, 30)
+        self.assertEqual(dm.stop(), 0)
+        self.assertFalse(any(m["lag_compensated"] for m in preds))
+        self.assertTrue(all(m["force_raw"] is None for m in preds))
+
+
 class CrashTest(Base):
     def test_kill9_while_recording_leaves_the_file_readable_up_to_the_last_flush(self):
         dm = self.start()
