@@ -297,7 +297,7 @@ Predictor::Predictor(const LinearModel& m) : m_(m) {
   poly_ = m.theta.size() > 0;
   if (poly_ && (m.theta.rows() != n || m.theta.cols() != kPolyTerms)) {
     throw Error("predictor: quadratic response is " + std::to_string(m.theta.rows()) + "×" +
-                std::to_string(m.theta.cols()) + ", expected " + std::to_string(n) + "×10");
+                std::to_string(m.theta.cols()) + ", expected " + std::to_string(n) + "×" + std::to_string(kPolyTerms));
   }
   if (m.gate.size() && (m.gate.rows() != n || m.gate.cols() != 2)) {
     throw Error("predictor: gate is not " + std::to_string(n) + "×2");
@@ -314,7 +314,7 @@ Predictor::Predictor(const LinearModel& m) : m_(m) {
     informative_ += info_[size_t(i)];
   }
   if (poly_) {
-    const Eigen::MatrixXd WT = llt.solve(m.theta);  // N×10: W Θ
+    const Eigen::MatrixXd WT = llt.solve(m.theta);  // N×kPolyTerms: W Θ
     tw_ = WT.transpose();
     g_ = m.theta.transpose() * WT;
     h_ = WT.transpose() * m.R * WT;

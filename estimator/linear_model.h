@@ -85,7 +85,7 @@ struct LinearModel {
   Eigen::VectorXi n_used;     // N: samples each pixel's fit used
   double shrinkage = 0;       // λ applied to Σ's correlations (shrunk only)
   Eigen::VectorXd correlation;  // N: multiple correlation r of each pixel's fit (001 eq. 14)
-  // Quadratic response (poly_model.h): N×10 coefficients of poly_basis(f); empty for a
+  // Quadratic response (poly_model.h): N×kPolyTerms (12) coefficients of poly_basis(f); empty for a
   // linear model. When present, R is the residual covariance of this response.
   Eigen::MatrixXd theta;
   // N×2 intensity bounds [lo, hi] per pixel; empty: no gating. A frame whose usable
@@ -154,7 +154,7 @@ class Predictor {
   bool poly_ = false;
   // Quadratic response, with W = Σ⁻¹ (the shrunk residual covariance):
   Eigen::MatrixXd tw_;      // 10×N: Θᵀ W
-  Eigen::MatrixXd g_, h_;   // 10×10: Θᵀ W Θ and Θᵀ W R W Θ (sandwich covariance)
+  Eigen::MatrixXd g_, h_;   // kPolyTerms²: Θᵀ W Θ and Θᵀ W R W Θ (sandwich covariance)
   mutable Eigen::VectorXd r_, z_;
   mutable std::vector<int> gated_;
 };

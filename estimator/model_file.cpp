@@ -4,6 +4,7 @@
 
 #include "estimator/error.h"
 #include "estimator/h5.h"
+#include "estimator/poly_model.h"
 #include "nailforce/version.h"
 
 namespace nf {
@@ -159,7 +160,16 @@ ModelFile read_model(const std::filesystem::path& path) {
     m.options.min_correlation = h5::get_attr_double(f, "min_correlation");
     m.correlation = load("correlation", n, 1).col(0);
   }
-  if (h5::exists(f, "poly_theta")) m.theta = load("poly_theta", n, 10);
+  if (h5::exists(f, "poly_theta")) {
+    // A quadratic θ (before the cubes, N×10) is the same model with zero cube terms.
+    const Eigen::MatrixXd raw = h5::read_matrix(f, "poly_theta");
+    if (raw.cols() == kPolyTermsQuadratic && raw.rows() == n) {
+      m.theta = Eigen::MatrixXd::Zero(n, kPolyTerms);
+      m.theta.leftCols(kPolyTermsQuadratic) = load("poly_theta", n, kPolyTermsQuadratic);
+    } else {
+      m.theta = load("poly_theta", n, kPolyTerms);
+    }
+  }
   if (h5::exists(f, "gate")) {
     m.gate = load("gate", n, 2);
     m.options.gate = true;

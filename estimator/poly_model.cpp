@@ -12,7 +12,8 @@ namespace nf {
 
 PolyBasis poly_basis(const Force3& f) {
   PolyBasis b;
-  b << 1, f(0), f(1), f(2), f(0) * f(0), f(1) * f(1), f(2) * f(2), f(0) * f(1), f(0) * f(2), f(1) * f(2);
+  b << 1, f(0), f(1), f(2), f(0) * f(0), f(1) * f(1), f(2) * f(2), f(0) * f(1), f(0) * f(2), f(1) * f(2),
+      f(0) * f(0) * f(0) / kCubicScale2, f(1) * f(1) * f(1) / kCubicScale2;
   return b;
 }
 
@@ -23,6 +24,8 @@ PolyJacobian poly_jacobian(const Force3& f) {
   j(7, 0) = f(1), j(7, 1) = f(0);
   j(8, 0) = f(2), j(8, 2) = f(0);
   j(9, 1) = f(2), j(9, 2) = f(1);
+  j(10, 0) = 3 * f(0) * f(0) / kCubicScale2;
+  j(11, 1) = 3 * f(1) * f(1) / kCubicScale2;
   return j;
 }
 
@@ -43,7 +46,7 @@ LinearModel fit_poly(const Eigen::Ref<const Eigen::MatrixXd>& P, const Eigen::Re
     throw Error("fit: the forces do not determine a quadratic response (design rank " + std::to_string(qr.rank()) +
                 " of " + std::to_string(kPolyTerms) + ")");
   }
-  m.theta = qr.solve(P).transpose();  // N×10
+  m.theta = qr.solve(P).transpose();  // N×kPolyTerms
   const Eigen::MatrixXd E = P - X * m.theta.transpose();
   m.R = Eigen::MatrixXd::Zero(n, n);
   m.R.selfadjointView<Eigen::Lower>().rankUpdate(E.transpose(), 1.0 / double(k - kPolyTerms));

@@ -234,6 +234,34 @@ Eigen::Vector3d rms_finite(const Eigen::MatrixXd& pred, const Eigen::MatrixXd& F
   return n ? Eigen::Vector3d((se / double(n)).cwiseSqrt()) : Eigen::Vector3d::Constant(INFINITY);
 }
 
+// Offline lag compensation of predictions Z (k×3 at times t [s]; NaN rows: flagged, no
+// measurement) with their own variances Zvar: the force random-walk intensity fitted to Z
+// itself (fit_lag_noise: maximum likelihood, no measured force), then the RTS smoother,
+// whose posterior is the compensated variance. Flagged rows stay NaN.
+void compensate_lag(const LagSettings& lag, const std::vector<double>& t, const Eigen::MatrixXd& Z,
+                    const Eigen::MatrixXd& Zvar, Eigen::MatrixXd& F, Eigen::MatrixXd& Fvar) {
+  const Eigen::Index k = Z.rows();
+  Eigen::MatrixXd Zs = Z, Zv = Zvar;
+  for (Eigen::Index i = 0; i < k; ++i) {
+    if (!Z.row(i).allFinite() || !Zvar.row(i).allFinite()) Zs.row(i).setConstant(NAN), Zv.row(i).setConstant(NAN);
+  }
+  LagSettings ls = lag;
+  ls.q_n2_per_s = fit_lag_noise(t, Zs, Zv, lag).q_n2_per_s;
+  for (Eigen::Index i = 0; i < k; ++i) {
+    if (!Zs.row(i).allFinite()) Zs.row(i).setZero(), Zv.row(i).setConstant(1e12);
+  }
+  smooth_lag(t, Zs, Zv, ls, F, Fvar);
+  for (Eigen::Index i = 0; i < k; ++i) {
+    if (!Z.row(i).allFinite()) F.row(i).setConstant(NAN), Fvar.row(i).setConstant(NAN);
+  }
+}
+
+Eigen::MatrixXd diag_var(const std::vector<Eigen::Matrix3d>& cov) {
+  Eigen::MatrixXd v(Eigen::Index(cov.size()), 3);
+  for (size_t i = 0; i < cov.size(); ++i) v.row(Eigen::Index(i)) = cov[i].diagonal().transpose();
+  return v;
+}
+
 Eigen::MatrixXd sd_of(const std::vector<Eigen::Matrix3d>& cov) {
   Eigen::MatrixXd sd(Eigen::Index(cov.size()), 3);
   for (size_t i = 0; i < cov.size(); ++i) sd.row(Eigen::Index(i)) = cov[i].diagonal().cwiseSqrt().transpose();
@@ -269,9 +297,26 @@ ModelFile fit(const FrameSet& fs, const RegistrationSettings& reg, const Method&
     selection["cv_rms_analytic"] = an_total;
     selection["cv_rms_best_lambda"] = cv_best;
     const LagFit lf = fit_lag(fs, s, options);
-    lag = lf.score < 0.9 * lf.score0;
     selection["lag_score_tau0"] = lf.score0;
     selection["lag_score"] = lf.score;
+    if (fs.P.rows() >= 2 * kFolds && lf.tau_s > 0 && is_stream(seconds(fs.t_ns, fs.t_ns.front()), mf.lag.max_gap_s)) {
+      // The lag model when its lag-compensated out-of-fold predictions (runs of frames
+      // dealt to the folds, so each run is a sequence) are closer to the measured force
+      // than the plain model's: what validation will score.
+      const FitModel lin = make_fitter(fs.rows, fs.cols, options, false);
+      const CvPredictions plain = cv_predict(fs.P, fs.F, kFolds, lin, cov_block(fs.P.rows()));
+      const CvPredictions lagged = cv_predict(fs.P, lf.target, kFolds, lin, cov_block(fs.P.rows()));
+      LagSettings ls = mf.lag;
+      ls.tau_s = lf.tau_s, ls.q_n2_per_s = lf.q;
+      Eigen::MatrixXd Fc, Fv;
+      compensate_lag(ls, seconds(fs.t_ns, fs.t_ns.front()), lagged.F, diag_var(lagged.cov), Fc, Fv);
+      const double r0 = rms_finite(plain.F, fs.F).norm() / std::sqrt(3.0), r1 = rms_finite(Fc, fs.F).norm() / std::sqrt(3.0);
+      lag = r1 < r0;
+      selection["cv_rms_plain"] = r0;
+      selection["cv_rms_lag_compensated"] = r1;
+    } else {
+      lag = lf.score < 0.9 * lf.score0;  // too few frames to cross-validate, or no sequence
+    }
   }
   Eigen::MatrixXd target = fs.F;
   if (lag) {
@@ -300,13 +345,24 @@ ModelFile fit(const FrameSet& fs, const RegistrationSettings& reg, const Method&
   if (method.select && can_cv) {
     CvPredictions cvq = cv_predict(fs.P, target, kFolds, make_fitter(fs.rows, fs.cols, options, true), cov_block(fs.P.rows()));
     double flagged = 0;
-    const Eigen::Vector3d rq = rms_finite(cvq.F, fs.F, &flagged);
-    const double lin_total = std::sqrt(cv_rms_chosen.squaredNorm() / 3.0), poly_total = std::sqrt(rq.squaredNorm() / 3.0);
+    Eigen::Vector3d rq = rms_finite(cvq.F, fs.F, &flagged);
+    Eigen::Vector3d rl = cv_rms_chosen;
+    if (lag && is_stream(seconds(fs.t_ns, fs.t_ns.front()), mf.lag.max_gap_s)) {
+      // Lag models are scored as they will be used: compensated.
+      const std::vector<double> t = seconds(fs.t_ns, fs.t_ns.front());
+      Eigen::MatrixXd Fc, Fv;
+      compensate_lag(mf.lag, t, cvp.F, diag_var(cvp.cov), Fc, Fv);
+      rl = rms_finite(Fc, fs.F);
+      compensate_lag(mf.lag, t, cvq.F, diag_var(cvq.cov), Fc, Fv);
+      rq = rms_finite(Fc, fs.F);
+    }
+    const double lin_total = std::sqrt(rl.squaredNorm() / 3.0), poly_total = std::sqrt(rq.squaredNorm() / 3.0);
     selection["cv_rms_linear"] = lin_total;
     selection["cv_rms_poly"] = poly_total;
     selection["cv_poly_flagged"] = flagged;
     poly = poly_total < lin_total && flagged <= 0.01;
-    if (poly) cvp = std::move(cvq), cv_rms_chosen = rq;
+    cv_rms_chosen = poly ? rq : rl;
+    if (poly) cvp = std::move(cvq);
     chosen = lag ? (poly ? "lag-poly" : cv ? "lag-cv" : "lag") : (poly ? "poly" : cv ? "cv" : "002-robust");
   }
   mf.model = make_fitter(fs.rows, fs.cols, options, poly)(fs.P, target);
@@ -337,7 +393,7 @@ ModelFile fit(const FrameSet& fs, const RegistrationSettings& reg, const Method&
       {"shrinkage", mf.model.shrinkage},
       {"shrinkage_by", cv ? "cross-validation" : "analytic"},
       {"lag_tau_s", mf.lag.tau_s},
-      {"response", poly ? "quadratic" : "linear"},
+      {"response", poly ? "quadratic+shear-cubes" : "linear"},
       {"min_correlation", options.min_correlation},
       {"gated", mf.model.gate.size() > 0},
       {"cov_scale", {mf.model.cov_scale(0), mf.model.cov_scale(1), mf.model.cov_scale(2)}},
@@ -450,28 +506,11 @@ bool predict_all(const ModelFile& model, const FrameSet& fs, Eigen::MatrixXd& F,
   }
   // The smoother runs on the model's own variance (the calibration factor taken out: it
   // was fitted to errors against the measured force, which contain the lag residue the
-  // smoother removes) with the force random-walk intensity fitted to this sequence's own
-  // predictions (fit_lag_noise: maximum likelihood, no measured force). Its posterior is
-  // the compensated prediction's variance. Flagged frames enter as no measurement.
+  // smoother removes).
   const Eigen::RowVector3d s2 = model.model.cov_scale.cwiseAbs2().transpose();
-  Eigen::MatrixXd Zs = Z, Zv = Zvar;
-  for (Eigen::Index i = 0; i < k; ++i) {
-    if (Z.row(i).allFinite()) {
-      Zv.row(i) = Zvar.row(i).cwiseQuotient(s2);
-    } else {
-      Zs.row(i).setConstant(NAN);
-      Zv.row(i).setConstant(NAN);
-    }
-  }
-  LagSettings ls = model.lag;
-  ls.q_n2_per_s = fit_lag_noise(t, Zs, Zv, model.lag).q_n2_per_s;
-  for (Eigen::Index i = 0; i < k; ++i) {
-    if (!Zs.row(i).allFinite()) Zs.row(i).setZero(), Zv.row(i).setConstant(1e12);
-  }
-  smooth_lag(t, Zs, Zv, ls, F, Fvar);
-  for (Eigen::Index i = 0; i < k; ++i) {
-    if (!Z.row(i).allFinite()) F.row(i).setConstant(NAN), Fvar.row(i).setConstant(NAN);
-  }
+  Eigen::MatrixXd Zv = Zvar;
+  for (Eigen::Index i = 0; i < k; ++i) Zv.row(i) = Zvar.row(i).cwiseQuotient(s2);
+  compensate_lag(model.lag, t, Z, Zv, F, Fvar);
   if (cov) {
     cov->resize(size_t(k));
     for (Eigen::Index i = 0; i < k; ++i) (*cov)[size_t(i)] = Fvar.row(i).transpose().asDiagonal();

@@ -49,7 +49,7 @@ FrameSet register_session(const session::Session& s, const RegistrationSettings&
 //               predictions on frame streams are lag-compensated (estimator/dynamics.h)
 //   cv          002-robust with the shrinkage λ chosen by 5-fold CV on the calibration set
 //   lag-cv      both
-//   poly        quadratic response per pixel (estimator/poly_model.h), predicted by
+//   poly        quadratic + shear-cube response per pixel (estimator/poly_model.h), predicted by
 //               Levenberg–Marquardt from the linear estimate, pixels gated to their
 //               calibration intensity span
 //   lag-poly    poly fitted against the lagged force, lag-compensated like lag
@@ -59,10 +59,11 @@ FrameSet register_session(const session::Session& s, const RegistrationSettings&
 //               (001 eq. 3, §IV-B) instead of 002's 4th-order polynomial
 //   001-lwls    001-linear with the range from the locally weighted least-squares curve
 //               (001 §IV-B; Gaussian kernel K_w = 0.75 N, estimator/response_curve.h)
-//   auto        lag when the lagged force explains the calibration images > 10 % better,
-//               CV λ when it beats the analytic one, then the linear or the quadratic
-//               response, whichever has the lower 5-fold CV RMS against the measured
-//               force; calibration session only
+//   auto        by 5-fold CV on the calibration session only (runs of frames dealt to the
+//               folds): the lag model when its lag-compensated out-of-fold predictions are
+//               closer to the measured force than the plain model's; CV λ when it beats
+//               the analytic one; then the linear or the polynomial response, whichever
+//               has the lower CV RMS (compensated, for a lag model)
 // Every method's covariance is calibrated: a per-axis factor on σ from 5-fold CV on the
 // calibration session (LinearModel::cov_scale).
 struct Method {
@@ -70,7 +71,7 @@ struct Method {
   FitOptions options;
   bool lag = false;           // fit against the lagged force; compensate at prediction
   bool cv_shrinkage = false;  // λ by cross-validation instead of the analytic one
-  bool poly = false;          // quadratic response
+  bool poly = false;          // polynomial (quadratic + shear cubes) response
   bool select = false;        // auto: choose among the candidates by CV
   bool calibrate_cov = true;  // cov_scale by CV (5 extra fits)
 };

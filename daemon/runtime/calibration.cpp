@@ -14,6 +14,7 @@
 #include "daemon/offline/pipeline.h"
 #include "daemon/offline/plot.h"
 #include "daemon/offline/report.h"
+#include "daemon/runtime/file_probe.h"
 #include "daemon/runtime/log.h"
 #include "daemon/session/session.h"
 #include "daemon/sim/plant_contact.h"
@@ -166,15 +167,20 @@ struct HoldWindow {
   int64_t start_ns{}, end_ns{};
 };
 
-// The calib_setpoint events of a session file.
-std::vector<HoldWindow> read_hold_windows(const fs::path& path) {
-  std::vector<HoldWindow> out;
+// Read-only, also when the writer was killed (the file is then still marked open for
+// SWMR writing).
+h5::File open_session_read(const fs::path& path) {
   if (!fs::exists(path)) throw Error(path.string() + ": no such file");
-  // SWMR read: a file whose writer was killed is still marked open for writing.
   hid_t id = H5Fopen(path.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
   if (id < 0) id = H5Fopen(path.c_str(), H5F_ACC_RDONLY | H5F_ACC_SWMR_READ, H5P_DEFAULT);
   if (id < 0) throw Error(path.string() + ": cannot open HDF5 file");
-  h5::File f{h5::Handle(id, H5Fclose), path.string()};
+  return h5::File{h5::Handle(id, H5Fclose), path.string()};
+}
+
+// The calib_setpoint events of a session file.
+std::vector<HoldWindow> read_hold_windows(const fs::path& path) {
+  std::vector<HoldWindow> out;
+  h5::File f = open_session_read(path);
   if (!h5::exists(f, "events")) return out;
   h5::Handle ds = h5::open_dataset(f, "events/json");
   const auto d = h5::dims(ds);
@@ -351,6 +357,7 @@ nlohmann::json Calibrator::start(const nlohmann::json& b) {
     // A killed daemon's session holds what its last flush made durable: resume after the
     // setpoints the file itself records (their frames and forces are there too).
     try {
+      probe_file("calibration-session", run->session);  // libhdf5 hangs on some damaged files
       std::set<int> cal, val;
       for (const auto& w : read_hold_windows(run->session)) (w.phase == CalPhase::validation ? val : cal).insert(w.index);
       auto contiguous = [](const std::set<int>& s) {
@@ -973,6 +980,21 @@ void Calibrator::worker(std::shared_ptr<Run> run) {
     if (env_.contact) env_.contact->use_plant(false, clock.now_ns());
     fail(e.what());
   }
+}
+
+void read_calibration_session(const std::filesystem::path& path) {
+  {
+    // What the recorder's append (recorder.cpp open_append) reads before it writes.
+    h5::File f = open_session_read(path);
+    if (!h5::has_attr(f, "format") || h5::get_attr_string(f, "format") != "nailforce-session")
+      throw Error(path.string() + ": not a nailforce session file");
+    for (const char* d : {"frames/images", "frames/t_ns", "frames/frame_id", "forces/t_ns", "forces/wrench",
+                          "pairing/wrench", "pairing/n_samples", "pairing/covered", "predictions/seq",
+                          "predictions/publish_t_ns", "predictions/force", "predictions/cov", "predictions/quality",
+                          "predictions/flags", "events/t_ns", "events/json"})
+      (void)h5::dims(h5::open_dataset(f, d));
+  }
+  (void)read_hold_windows(path);
 }
 
 }  // namespace nf::rt

@@ -135,4 +135,10 @@ class Calibrator {
   std::optional<PendingClear> clear_;
 };
 
+// Reads a calibration run's session file the way --resume does (its calib_setpoint
+// events), for the probe child (file_probe.h: `nailforced --probe calibration-session
+// PATH`): a damaged file that hangs or crashes libhdf5 does so in the child. Throws
+// nf::Error naming the file.
+void read_calibration_session(const std::filesystem::path& path);
+
 }  // namespace nf::rt

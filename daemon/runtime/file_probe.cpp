@@ -13,6 +13,7 @@
 #include <cstring>
 #include <mutex>
 
+#include "daemon/runtime/calibration.h"
 #include "estimator/direction/atlas_file.h"
 #include "estimator/error.h"
 #include "estimator/model_file.h"
@@ -35,8 +36,9 @@ int run_probe(const std::string& kind, const std::string& path) {
   try {
     if (kind == "model") (void)read_model(path);
     else if (kind == "atlas") (void)direction::read_atlas(path);
+    else if (kind == "calibration-session") read_calibration_session(path);
     else {
-      std::fprintf(stderr, "--probe: kind '%s', expected model or atlas\n", kind.c_str());
+      std::fprintf(stderr, "--probe: kind '%s', expected model, atlas or calibration-session\n", kind.c_str());
       return 2;
     }
   } catch (const std::exception& e) {
@@ -108,13 +110,15 @@ void probe_file(const std::string& kind, const std::filesystem::path& path, int 
   int status = 0;
   while (waitpid(pid, &status, 0) < 0 && errno == EINTR) {
   }
+  // A model or atlas that is refused leaves the loaded one in place; a session is not used.
+  const std::string kept = kind == "calibration-session" ? "not used" : "the current " + kind + " stays";
   if (timed_out)
     throw Error(p + ": reading the " + kind + " file did not finish within " + std::to_string(timeout_ms / 1000) +
-                " s (the HDF5 library loops on a damaged file); refused, the current " + kind + " stays");
+                " s (the HDF5 library loops on a damaged file); refused, " + kept);
   if (WIFSIGNALED(status))
     throw Error(p + ": the HDF5 library crashed reading this " + kind + " file (signal " +
                 std::to_string(WTERMSIG(status)) + ", " + strsignal(WTERMSIG(status)) +
-                "): the file is damaged; refused, the current " + kind + " stays");
+                "): the file is damaged; refused, " + kept);
   if (!WIFEXITED(status) || WEXITSTATUS(status) != 0) {
     while (!msg.empty() && (msg.back() == '\n' || msg.back() == '\r')) msg.pop_back();
     throw Error(msg.empty() ? p + ": refused by the " + kind + " reader (exit " + std::to_string(WEXITSTATUS(status)) + ")"

@@ -14,7 +14,7 @@ namespace nf::rt {
 // Unset (tests linking the runtime directly): probe_file does nothing.
 void set_probe_executable(std::string exe);
 
-// KIND: "model" or "atlas". Throws nf::Error naming the file when the probe crashes (the
+// KIND: "model", "atlas" or "calibration-session". Throws nf::Error naming the file when the probe crashes (the
 // signal), runs past timeout_ms (it is killed), or refuses the file (its message).
 void probe_file(const std::string& kind, const std::filesystem::path& path, int timeout_ms = 10000);
 

@@ -33,6 +33,7 @@ foreach(t test_coarse_run_end_to_end_model_live_and_predictions_track_truth
           test_exception_in_the_control_path_stops_safely
           test_camera_lost_mid_run_stops_safely_tells_clients_and_recovers
           test_kill9_mid_run_then_resume_appends_to_the_same_session
+          test_resume_of_a_session_that_hangs_libhdf5_is_refused_and_the_daemon_lives
           test_permissions_and_malformed_requests)
   add_test(NAME nailforced_calibrate_${t}
     COMMAND python3 ${CMAKE_CURRENT_SOURCE_DIR}/runtime/test_calibrate.py $<TARGET_FILE:nailforced>

@@ -221,6 +221,39 @@ struct Quadratic {
   }
 };
 
+TEST(PolyModel, ShearCubesFollowATanhShearPattern) {
+  // Shear patterns that compress toward both ends (tanh(f/6 N), the phantom's and 000's
+  // shape): odd curvature, which a quadratic could only fit as a line.
+  Synthetic syn(64, 33);
+  std::normal_distribution<double> nd(0, 1);
+  Eigen::VectorXd cx(64), cy(64);
+  for (int i = 0; i < 64; ++i) cx(i) = 0.02 * nd(syn.rng), cy(i) = 0.02 * nd(syn.rng);
+  auto image = [&](const Eigen::Vector3d& f) {
+    Eigen::VectorXd p = syn.a + syn.B.col(2) * f(2);
+    p += cx * std::tanh(f(0) / 6.0) + cy * std::tanh(f(1) / 6.0);
+    return p;
+  };
+  Eigen::MatrixXd P(1000, 64), F(1000, 3);
+  for (int t = 0; t < 1000; ++t) {
+    const Eigen::Vector3d f = syn.force();
+    F.row(t) = f.transpose();
+    P.row(t) = image(f).transpose();
+    for (int i = 0; i < 64; ++i) P(t, i) += 0.0003 * nd(syn.rng);
+  }
+  const Predictor poly(fit_poly(P, F, 8, 8, plain(CovarianceMethod::shrunk)));
+  const LinearModel lm = fit_linear(P, F, 8, 8, plain(CovarianceMethod::shrunk));
+  const Predictor lin(lm);
+  double se_p = 0, se_l = 0;
+  for (double fs : {-4.5, -3.0, 3.0, 4.5}) {
+    for (const Eigen::Vector3d& f : {Eigen::Vector3d(fs, 0, 7), Eigen::Vector3d(0, fs, 7)}) {
+      se_p += (poly.predict(image(f)).f - f).head<2>().squaredNorm();
+      se_l += (lin.predict(image(f)).f - f).head<2>().squaredNorm();
+    }
+  }
+  EXPECT_LT(std::sqrt(se_p / 8), 0.08);  // measured 0.055 N; the linear model 0.16 N
+  EXPECT_LT(se_p, 0.2 * se_l);  // a quadratic has no odd term beyond the line to offer
+}
+
 TEST(PolyModel, JacobianMatchesFiniteDifferences) {
   const Force3 f(0.7, -1.3, 4.2);
   const PolyJacobian J = poly_jacobian(f);

@@ -8,6 +8,7 @@
 #include "estimator/error.h"
 #include "estimator/h5.h"
 #include "estimator/model_file.h"
+#include "estimator/poly_model.h"
 
 namespace nf {
 namespace {
@@ -139,7 +140,7 @@ TEST(ModelFile, Issue3FieldsAreOptionalAndRoundTrip) {
 
   ModelFile in = sample();
   in.model.cov_scale << 1.5, 2.0, 1.25;
-  in.model.theta = Eigen::MatrixXd::Random(6, 10);
+  in.model.theta = Eigen::MatrixXd::Random(6, kPolyTerms);
   in.model.gate = Eigen::MatrixXd::Random(6, 2);
   in.model.min_usable_fraction = 0.4;
   in.model.options.min_correlation = 0.8;
@@ -152,6 +153,19 @@ TEST(ModelFile, Issue3FieldsAreOptionalAndRoundTrip) {
   EXPECT_DOUBLE_EQ(out.model.min_usable_fraction, 0.4);
   EXPECT_DOUBLE_EQ(out.model.options.min_correlation, 0.8);
   EXPECT_EQ(out.model.correlation, in.model.correlation);
+
+  // A quadratic θ (N×10, written before the shear cubes) reads as the same model with
+  // zero cube coefficients.
+  ModelFile quad = in;
+  quad.model.theta = Eigen::MatrixXd::Random(6, kPolyTermsQuadratic);
+  write_model(quad, d.p / "quad.h5");
+  const ModelFile q = read_model(d.p / "quad.h5");
+  ASSERT_EQ(q.model.theta.cols(), kPolyTerms);
+  EXPECT_EQ(Eigen::MatrixXd(q.model.theta.leftCols(kPolyTermsQuadratic)), quad.model.theta);
+  EXPECT_EQ(q.model.theta.rightCols(kPolyTerms - kPolyTermsQuadratic).cwiseAbs().maxCoeff(), 0.0);
+  in.model.theta = Eigen::MatrixXd::Random(6, 7);  // neither
+  write_model(in, d.p / "seven.h5");
+  EXPECT_THROW(read_model(d.p / "seven.h5"), Error);
 
   // A θ of the wrong size is named.
   in.model.theta = Eigen::MatrixXd::Random(5, 10);

@@ -12,6 +12,7 @@ set(NF_FUZZ_TARGETS
   config:nf_runtime
   protocol:nf_protocol
   model_file:nf_estimator
+  session_file:nf_session
 )
 foreach(entry ${NF_FUZZ_TARGETS})
   string(REPLACE ":" ";" parts ${entry})

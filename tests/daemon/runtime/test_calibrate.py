@@ -369,6 +369,31 @@ print(len(t), starts[1]["done"])
         self.assertEqual(chk.returncode, 0, chk.stderr + chk.stdout)
         print(f"\nresume: {done_before} setpoints before kill -9; session {chk.stdout.strip()}", file=sys.stderr)
 
+    def test_resume_of_a_session_that_hangs_libhdf5_is_refused_and_the_daemon_lives(self):
+        # Issue 9: fuzz_session_file found files on which Debian's libhdf5 1.10.8 loops for
+        # minutes (tests/fuzz/known-libhdf5/session_file/). --resume reads its session in a
+        # probe child first (10 s limit), so such a file is refused and the daemon goes on.
+        self.start()
+        self.start_run()
+        st = self.wait_running(3)
+        session = st["session"]
+        self.procs[-1].send_signal(signal.SIGKILL)
+        self.procs[-1].wait()
+        hang = os.path.join(SRC, "tests", "fuzz", "known-libhdf5", "session_file")
+        shutil.copyfile(os.path.join(hang, sorted(os.listdir(hang))[0]), session)
+        self.start()
+        t0 = time.time()
+        r = self.cli("calibrate", "--resume", "--no-wait", timeout=60)
+        took = time.time() - t0
+        self.assertNotEqual(r.returncode, 0, r.stdout)
+        self.assertIn(session, r.stderr)
+        self.assertIn("did not finish within 10 s", r.stderr)
+        self.assertIn("refused, not used", r.stderr)
+        self.assertLess(took, 30)
+        st = self.cal_status()  # the daemon answers
+        self.assertNotEqual(st["state"], "running", st)
+        print(f"\nresume of a libhdf5-hanging session refused in {took:.1f} s: {r.stderr.strip()}", file=sys.stderr)
+
     def test_permissions_and_malformed_requests(self):
         self.start()
         d = Client(self.data)
