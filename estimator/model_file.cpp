@@ -76,6 +76,7 @@ void write_model(const ModelFile& mf, const std::filesystem::path& path) {
       h5::set_attr(f, "lag_tau_s", mf.lag.tau_s);
       h5::set_attr(f, "lag_max_gap_s", mf.lag.max_gap_s);
       h5::write_matrix(f, "lag_q", mf.lag.q_n2_per_s);
+      h5::write_matrix(f, "lag_cov_scale", mf.lag_cov_scale);
     }
   });
 }
@@ -187,6 +188,10 @@ ModelFile read_model(const std::filesystem::path& path) {
     mf.lag.q_n2_per_s = load("lag_q", 3, 1).col(0);
     if (!(mf.lag.tau_s >= 0) || !(mf.lag.q_n2_per_s.minCoeff() > 0)) {
       throw Error(p + ": lag_tau_s must be >= 0 and lag_q > 0");
+    }
+    if (h5::exists(f, "lag_cov_scale")) {
+      mf.lag_cov_scale = load("lag_cov_scale", 3, 1).col(0);
+      if (!(mf.lag_cov_scale.minCoeff() > 0)) throw Error(p + ": dataset 'lag_cov_scale' must be > 0");
     }
   }
   return mf;

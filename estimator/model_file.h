@@ -24,6 +24,10 @@ struct ModelFile {
   // force, so its predictions are tissue states to be compensated on a frame stream.
   // Optional in the file (attributes lag_tau_s, dataset lag_q); absent means no lag model.
   LagSettings lag{.tau_s = 0, .q_n2_per_s = Eigen::Vector3d::Ones(), .max_gap_s = 2.0};
+  // Per-axis factor on the σ of lag-compensated predictions (the smoother's posterior),
+  // from 5-fold CV of compensated predictions on the calibration session, as
+  // model.cov_scale is for raw ones. Dataset lag_cov_scale; absent: 1.
+  Eigen::Vector3d lag_cov_scale = Eigen::Vector3d::Ones();
   // subject, sessions, frame counts, settings, software version, creation time
   nlohmann::json provenance = nlohmann::json::object();
 };

@@ -368,6 +368,14 @@ ModelFile fit(const FrameSet& fs, const RegistrationSettings& reg, const Method&
   mf.model = make_fitter(fs.rows, fs.cols, options, poly)(fs.P, target);
   if ((method.calibrate_cov || method.select) && can_cv) {
     mf.model.cov_scale = coverage_scale(cvp.F - fs.F, sd_of(cvp.cov));
+    const std::vector<double> t = seconds(fs.t_ns, fs.t_ns.front());
+    if (lag && is_stream(t, mf.lag.max_gap_s)) {
+      // The compensated predictions' own factor: the smoother's posterior rests on the
+      // model's in-sample variance, which out-of-fold errors exceed.
+      Eigen::MatrixXd Fc, Fv;
+      compensate_lag(mf.lag, t, cvp.F, diag_var(cvp.cov), Fc, Fv);
+      mf.lag_cov_scale = coverage_scale(Fc - fs.F, Fv.cwiseSqrt());
+    }
   }
   if (report) {
     report->seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
@@ -397,6 +405,7 @@ ModelFile fit(const FrameSet& fs, const RegistrationSettings& reg, const Method&
       {"min_correlation", options.min_correlation},
       {"gated", mf.model.gate.size() > 0},
       {"cov_scale", {mf.model.cov_scale(0), mf.model.cov_scale(1), mf.model.cov_scale(2)}},
+      {"lag_cov_scale", {mf.lag_cov_scale(0), mf.lag_cov_scale(1), mf.lag_cov_scale(2)}},
       {"cv_rms", {cv_rms_chosen(0), cv_rms_chosen(1), cv_rms_chosen(2)}},
       {"chosen_method", chosen},
       {"selection", selection},
@@ -511,6 +520,8 @@ bool predict_all(const ModelFile& model, const FrameSet& fs, Eigen::MatrixXd& F,
   Eigen::MatrixXd Zv = Zvar;
   for (Eigen::Index i = 0; i < k; ++i) Zv.row(i) = Zvar.row(i).cwiseQuotient(s2);
   compensate_lag(model.lag, t, Z, Zv, F, Fvar);
+  const Eigen::RowVector3d l2 = model.lag_cov_scale.cwiseAbs2().transpose();
+  for (Eigen::Index i = 0; i < k; ++i) Fvar.row(i) = Fvar.row(i).cwiseProduct(l2);
   if (cov) {
     cov->resize(size_t(k));
     for (Eigen::Index i = 0; i < k; ++i) (*cov)[size_t(i)] = Fvar.row(i).transpose().asDiagonal();

@@ -148,7 +148,7 @@ FrameResult EstimatorThread::process(const camera::Frame& f) {
           lag_->update(double(f.mid_exposure_t_ns) * 1e-9, p.f, p.cov.diagonal().cwiseQuotient(s2), fc, fv);
           r.force_raw = p.f;
           r.force = fc;
-          r.cov = fv.asDiagonal();
+          r.cov = fv.cwiseProduct(current_->file.lag_cov_scale.cwiseAbs2()).asDiagonal();
           r.lag_compensated = true;
         }
         r.flags |= kFlagUsable;

@@ -47,8 +47,11 @@ TEST(ModelFile, LagModelIsOptionalAndRoundTrips) {
   ModelFile in = sample();
   in.lag.tau_s = 0.21;
   in.lag.q_n2_per_s << 1.5, 2.5, 4.0;
+  in.lag_cov_scale << 1.25, 1.5, 2.0;
   write_model(in, d.p / "lag.h5");
   const ModelFile out = read_model(d.p / "lag.h5");
+  EXPECT_EQ(out.lag_cov_scale, in.lag_cov_scale);
+  EXPECT_EQ(read_model(d.p / "plain.h5").lag_cov_scale, Eigen::Vector3d::Ones());
   EXPECT_DOUBLE_EQ(out.lag.tau_s, 0.21);
   EXPECT_EQ(out.lag.q_n2_per_s, in.lag.q_n2_per_s);
   EXPECT_DOUBLE_EQ(out.lag.max_gap_s, 2.0);
