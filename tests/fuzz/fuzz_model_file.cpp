@@ -5,12 +5,8 @@
 // an exception of another type) is a bug. A returned model's matrices have the sizes its
 // resolution says (read_model's own checks, asserted here).
 //
-// The bytes go to one file per process in /dev/shm (tmpfs: no disk I/O; HDF5 opens files
-// by name and refuses /proc/self/fd/N of a memfd). NF_FUZZ_VERBOSE=1 prints each input's outcome (to see
-// that the seeds load).
-#include <fcntl.h>
-#include <unistd.h>
-
+// The bytes go to one scratch file per process (fuzz_target.h write_scratch_file).
+// NF_FUZZ_VERBOSE=1 prints each input's outcome (to see that the seeds load).
 #include <cstdio>
 #include <cstdlib>
 #include <string>
@@ -21,20 +17,7 @@
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   static const bool verbose = std::getenv("NF_FUZZ_VERBOSE") != nullptr;
-  static const std::string path = [] {
-    const char* dir = access("/dev/shm", W_OK) == 0 ? "/dev/shm" : "/tmp";
-    return std::string(dir) + "/nf-fuzz-model-" + std::to_string(getpid()) + ".h5";
-  }();
-  static const int cleanup = std::atexit([] { unlink(path.c_str()); });
-  (void)cleanup;
-  const int fd = open(path.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0600);
-  if (fd < 0) std::abort();
-  for (size_t off = 0; off < size;) {
-    const ssize_t n = write(fd, data + off, size - off);
-    if (n <= 0) std::abort();
-    off += size_t(n);
-  }
-  close(fd);
+  const std::string& path = nf::fuzz::write_scratch_file("model", data, size);
   try {
     const nf::ModelFile m = nf::read_model(path);
     const auto n = Eigen::Index(m.model.rows) * m.model.cols;

@@ -7,10 +7,7 @@
 // a bug. A returned session's invariants are asserted: strictly increasing frame and force
 // times, labels naming existing frames.
 //
-// The bytes go to one file per process in /dev/shm, as fuzz_model_file.
-#include <fcntl.h>
-#include <unistd.h>
-
+// The bytes go to one scratch file per process (fuzz_target.h write_scratch_file).
 #include <cstdio>
 #include <cstdlib>
 #include <string>
@@ -21,20 +18,7 @@
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   static const bool verbose = std::getenv("NF_FUZZ_VERBOSE") != nullptr;
-  static const std::string path = [] {
-    const char* dir = access("/dev/shm", W_OK) == 0 ? "/dev/shm" : "/tmp";
-    return std::string(dir) + "/nf-fuzz-session-" + std::to_string(getpid()) + ".h5";
-  }();
-  static const int cleanup = std::atexit([] { unlink(path.c_str()); });
-  (void)cleanup;
-  const int fd = open(path.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0600);
-  if (fd < 0) std::abort();
-  for (size_t off = 0; off < size;) {
-    const ssize_t n = write(fd, data + off, size - off);
-    if (n <= 0) std::abort();
-    off += size_t(n);
-  }
-  close(fd);
+  const std::string& path = nf::fuzz::write_scratch_file("session", data, size);
   try {
     const nf::session::Session s = nf::session::read_session_h5(path);
     for (size_t i = 1; i < s.frame_t_ns.size(); ++i)
