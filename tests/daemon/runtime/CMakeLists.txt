@@ -36,6 +36,12 @@ add_test(NAME nailforced_AccessTest
           ${CMAKE_SOURCE_DIR} $<TARGET_FILE:nailforce>)
 set_tests_properties(nailforced_AccessTest PROPERTIES FIXTURES_REQUIRED nailforced_model TIMEOUT 120 SKIP_RETURN_CODE 77)
 
+# Restart=on-failure and the watchdog under a real systemd user manager (as root; it marks
+# /run/systemd/system for its run, so nothing else runs beside it).
+add_test(NAME nailforced_systemd_restart
+  COMMAND python3 ${CMAKE_SOURCE_DIR}/scripts/systemd-restart-check --nailforced $<TARGET_FILE:nailforced>)
+set_tests_properties(nailforced_systemd_restart PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 180 RUN_SERIAL ON)
+
 # The unit files pass systemd's own checks.
 add_test(NAME nailforced_unit_verify
   COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/verify_unit.sh $<TARGET_FILE:nailforced> ${CMAKE_SOURCE_DIR}/systemd/nailforced.service
