@@ -285,6 +285,9 @@ ModelFile fit(const FrameSet& fs, const RegistrationSettings& reg, const Method&
   bool lag = method.lag, cv = method.cv_shrinkage, poly = method.poly;
   std::string chosen = method.name;
   nlohmann::json selection = nlohmann::json::object();
+  // Frame times [s]; a sequence (hold-end or stream) is what lag compensation needs.
+  const std::vector<double> ft = fs.t_ns.empty() ? std::vector<double>{} : seconds(fs.t_ns, fs.t_ns.front());
+  const bool sequence = is_stream(ft, mf.lag.max_gap_s);
   if (method.select) {
     // auto: λ by CV when CV beats the analytic λ on the calibration session; the lag model
     // when the lagged force explains the calibration images clearly better (10 %) than the
@@ -299,7 +302,7 @@ ModelFile fit(const FrameSet& fs, const RegistrationSettings& reg, const Method&
     const LagFit lf = fit_lag(fs, s, options);
     selection["lag_score_tau0"] = lf.score0;
     selection["lag_score"] = lf.score;
-    if (fs.P.rows() >= 2 * kFolds && lf.tau_s > 0 && is_stream(seconds(fs.t_ns, fs.t_ns.front()), mf.lag.max_gap_s)) {
+    if (fs.P.rows() >= 2 * kFolds && lf.tau_s > 0 && sequence) {
       // The lag model when its lag-compensated out-of-fold predictions (runs of frames
       // dealt to the folds, so each run is a sequence) are closer to the measured force
       // than the plain model's: what validation will score.
@@ -309,7 +312,7 @@ ModelFile fit(const FrameSet& fs, const RegistrationSettings& reg, const Method&
       LagSettings ls = mf.lag;
       ls.tau_s = lf.tau_s, ls.q_n2_per_s = lf.q;
       Eigen::MatrixXd Fc, Fv;
-      compensate_lag(ls, seconds(fs.t_ns, fs.t_ns.front()), lagged.F, diag_var(lagged.cov), Fc, Fv);
+      compensate_lag(ls, ft, lagged.F, diag_var(lagged.cov), Fc, Fv);
       const double r0 = rms_finite(plain.F, fs.F).norm() / std::sqrt(3.0), r1 = rms_finite(Fc, fs.F).norm() / std::sqrt(3.0);
       lag = r1 < r0;
       selection["cv_rms_plain"] = r0;
@@ -334,6 +337,7 @@ ModelFile fit(const FrameSet& fs, const RegistrationSettings& reg, const Method&
   // the covariance (the factor on σ putting 68.27 % of CV errors inside ±1σ per axis).
   CvPredictions cvp;
   Eigen::Vector3d cv_rms_chosen = Eigen::Vector3d::Zero();
+  Eigen::MatrixXd cvp_comp, cvp_comp_var;  // cvp lag-compensated (lag models on a sequence)
   // Fewer than two frames per fold: no out-of-fold estimate exists; σ stays uncalibrated
   // (cov_scale 1) and auto keeps the linear model.
   const bool can_cv = fs.P.rows() >= 2 * kFolds;
@@ -347,14 +351,13 @@ ModelFile fit(const FrameSet& fs, const RegistrationSettings& reg, const Method&
     double flagged = 0;
     Eigen::Vector3d rq = rms_finite(cvq.F, fs.F, &flagged);
     Eigen::Vector3d rl = cv_rms_chosen;
-    if (lag && is_stream(seconds(fs.t_ns, fs.t_ns.front()), mf.lag.max_gap_s)) {
+    Eigen::MatrixXd cvq_comp, cvq_comp_var;
+    if (lag && sequence) {
       // Lag models are scored as they will be used: compensated.
-      const std::vector<double> t = seconds(fs.t_ns, fs.t_ns.front());
-      Eigen::MatrixXd Fc, Fv;
-      compensate_lag(mf.lag, t, cvp.F, diag_var(cvp.cov), Fc, Fv);
-      rl = rms_finite(Fc, fs.F);
-      compensate_lag(mf.lag, t, cvq.F, diag_var(cvq.cov), Fc, Fv);
-      rq = rms_finite(Fc, fs.F);
+      compensate_lag(mf.lag, ft, cvp.F, diag_var(cvp.cov), cvp_comp, cvp_comp_var);
+      rl = rms_finite(cvp_comp, fs.F);
+      compensate_lag(mf.lag, ft, cvq.F, diag_var(cvq.cov), cvq_comp, cvq_comp_var);
+      rq = rms_finite(cvq_comp, fs.F);
     }
     const double lin_total = std::sqrt(rl.squaredNorm() / 3.0), poly_total = std::sqrt(rq.squaredNorm() / 3.0);
     selection["cv_rms_linear"] = lin_total;
@@ -362,19 +365,17 @@ ModelFile fit(const FrameSet& fs, const RegistrationSettings& reg, const Method&
     selection["cv_poly_flagged"] = flagged;
     poly = poly_total < lin_total && flagged <= 0.01;
     cv_rms_chosen = poly ? rq : rl;
-    if (poly) cvp = std::move(cvq);
+    if (poly) cvp = std::move(cvq), cvp_comp = std::move(cvq_comp), cvp_comp_var = std::move(cvq_comp_var);
     chosen = lag ? (poly ? "lag-poly" : cv ? "lag-cv" : "lag") : (poly ? "poly" : cv ? "cv" : "002-robust");
   }
   mf.model = make_fitter(fs.rows, fs.cols, options, poly)(fs.P, target);
   if ((method.calibrate_cov || method.select) && can_cv) {
     mf.model.cov_scale = coverage_scale(cvp.F - fs.F, sd_of(cvp.cov));
-    const std::vector<double> t = seconds(fs.t_ns, fs.t_ns.front());
-    if (lag && is_stream(t, mf.lag.max_gap_s)) {
+    if (lag && sequence) {
       // The compensated predictions' own factor: the smoother's posterior rests on the
       // model's in-sample variance, which out-of-fold errors exceed.
-      Eigen::MatrixXd Fc, Fv;
-      compensate_lag(mf.lag, t, cvp.F, diag_var(cvp.cov), Fc, Fv);
-      mf.lag_cov_scale = coverage_scale(Fc - fs.F, Fv.cwiseSqrt());
+      if (cvp_comp.size() == 0) compensate_lag(mf.lag, ft, cvp.F, diag_var(cvp.cov), cvp_comp, cvp_comp_var);
+      mf.lag_cov_scale = coverage_scale(cvp_comp - fs.F, cvp_comp_var.cwiseSqrt());
     }
   }
   if (report) {
