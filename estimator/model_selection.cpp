@@ -133,4 +133,22 @@ ShrinkageChoice choose_shrinkage_cv(const Eigen::Ref<const Eigen::MatrixXd>& P,
   return c;
 }
 
+int count_force_levels(const Eigen::Ref<const Eigen::MatrixXd>& F, double tolerance_n, int cap) {
+  if (F.cols() != 3) throw Error("count_force_levels: F must have 3 columns, has " + std::to_string(F.cols()));
+  if (!(tolerance_n > 0)) throw Error("count_force_levels: the tolerance must be > 0 N");
+  const double tol2 = tolerance_n * tolerance_n;
+  std::vector<Eigen::Vector3d> levels;
+  for (Eigen::Index i = 0; i < F.rows(); ++i) {
+    const Eigen::Vector3d f = F.row(i).transpose();
+    if (!f.allFinite()) continue;
+    bool known = false;
+    // Newest first: consecutive rows are usually at the same level.
+    for (auto it = levels.rbegin(); it != levels.rend() && !known; ++it) known = (f - *it).squaredNorm() <= tol2;
+    if (known) continue;
+    levels.push_back(f);
+    if (cap > 0 && int(levels.size()) >= cap) break;
+  }
+  return int(levels.size());
+}
+
 }  // namespace nf

@@ -73,4 +73,10 @@ ShrinkageChoice choose_shrinkage_cv(const Eigen::Ref<const Eigen::MatrixXd>& P,
                                     const Eigen::Ref<const Eigen::MatrixXd>& F, int rows, int cols,
                                     FitOptions options, const std::vector<double>& grid, int folds = 5);
 
+// How many distinct forces the rows of F (k×3 [N]) hold: a row farther than `tolerance_n`
+// (Euclidean) from every level found so far opens a new level. A calibration grid's
+// hold-end frames count one level per setpoint; a stream counts its path in steps of
+// `tolerance_n`. Counting stops at `cap` (0: no cap). Non-finite rows are skipped.
+int count_force_levels(const Eigen::Ref<const Eigen::MatrixXd>& F, double tolerance_n, int cap = 0);
+
 }  // namespace nf

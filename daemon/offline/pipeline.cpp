@@ -151,6 +151,20 @@ constexpr double kStreamRate_hz = 30;  // the camera rate the compensation's q i
 // Frames at most this far apart are a camera stream (30 fps, with a few dropped frames)
 // for the "during ramps" figures; hold-end sequences (~0.5 s) are not.
 constexpr double kCameraStreamGap_s = 0.2;
+// auto's lag model must lower the compensated CV RMS by this fraction to be chosen: on a
+// calibration session of a few dozen setpoints the CV RMS of one model varies by more than
+// that between repeated runs (0.31–0.41 N over four coarse 24-setpoint daemon runs; lag-cv
+// chosen there on a 2 % gain validated at fz 0.66 N against 0.25 N), while on full grids
+// the lag model wins by 14–27 % (P60–P63).
+constexpr double kLagMargin = 0.10;
+// The quadratic response (kPolyTerms coefficients per pixel) is a candidate only with at
+// least this many distinct forces in the calibration frames (count_force_levels at
+// kForceLevelTolerance_n): with fewer, 5-fold CV trains it on barely more forces than
+// it has coefficients and cannot tell a good fit from an interpolating one (a coarse
+// 24-setpoint daemon run chose it on 2 of 4 runs by a 12 % CV gain, and validated at
+// fy 1.4 N against 0.2 N linear).
+constexpr int kPolyMinForceLevels = 4 * kPolyTerms;
+constexpr double kForceLevelTolerance_n = 0.15;
 
 std::vector<double> seconds(const std::vector<int64_t>& t_ns, int64_t t0) {
   std::vector<double> t(t_ns.size());
@@ -314,11 +328,11 @@ ModelFile fit(const FrameSet& fs, const RegistrationSettings& reg, const Method&
       Eigen::MatrixXd Fc, Fv;
       compensate_lag(ls, ft, lagged.F, diag_var(lagged.cov), Fc, Fv);
       const double r0 = rms_finite(plain.F, fs.F).norm() / std::sqrt(3.0), r1 = rms_finite(Fc, fs.F).norm() / std::sqrt(3.0);
-      lag = r1 < r0;
+      lag = r1 < (1 - kLagMargin) * r0;
       selection["cv_rms_plain"] = r0;
       selection["cv_rms_lag_compensated"] = r1;
     } else {
-      lag = lf.score < 0.9 * lf.score0;  // too few frames to cross-validate, or no sequence
+      lag = lf.score < (1 - kLagMargin) * lf.score0;  // too few frames to cross-validate, or no sequence
     }
   }
   Eigen::MatrixXd target = fs.F;
@@ -346,7 +360,14 @@ ModelFile fit(const FrameSet& fs, const RegistrationSettings& reg, const Method&
     cvp = cv_predict(fs.P, target, kFolds, make_fitter(fs.rows, fs.cols, options, poly), cov_block(fs.P.rows()));
     cv_rms_chosen = rms_finite(cvp.F, fs.F);
   }
-  if (method.select && can_cv) {
+  const int force_levels = method.select ? count_force_levels(fs.F, kForceLevelTolerance_n, kPolyMinForceLevels) : 0;
+  if (method.select) {
+    selection["force_levels"] = force_levels;  // capped at kPolyMinForceLevels
+    if (force_levels < kPolyMinForceLevels)
+      selection["poly_skipped"] = std::to_string(force_levels) + " distinct forces (" +
+                                  std::to_string(kPolyMinForceLevels) + " needed for the quadratic response)";
+  }
+  if (method.select && can_cv && force_levels >= kPolyMinForceLevels) {
     CvPredictions cvq = cv_predict(fs.P, target, kFolds, make_fitter(fs.rows, fs.cols, options, true), cov_block(fs.P.rows()));
     double flagged = 0;
     Eigen::Vector3d rq = rms_finite(cvq.F, fs.F, &flagged);
@@ -366,6 +387,12 @@ ModelFile fit(const FrameSet& fs, const RegistrationSettings& reg, const Method&
     poly = poly_total < lin_total && flagged <= 0.01;
     cv_rms_chosen = poly ? rq : rl;
     if (poly) cvp = std::move(cvq), cvp_comp = std::move(cvq_comp), cvp_comp_var = std::move(cvq_comp_var);
+  }
+  if (method.select) {
+    if (!poly && lag && sequence && can_cv) {
+      if (cvp_comp.size() == 0) compensate_lag(mf.lag, ft, cvp.F, diag_var(cvp.cov), cvp_comp, cvp_comp_var);
+      cv_rms_chosen = rms_finite(cvp_comp, fs.F);
+    }
     chosen = lag ? (poly ? "lag-poly" : cv ? "lag-cv" : "lag") : (poly ? "poly" : cv ? "cv" : "002-robust");
   }
   mf.model = make_fitter(fs.rows, fs.cols, options, poly)(fs.P, target);

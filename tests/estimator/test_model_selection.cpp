@@ -136,5 +136,31 @@ TEST(ModelSelection, CrossValidatedScaleCalibratesAnOverconfidentModel) {
   EXPECT_THROW(cv_predict(P, F, 5, fit, 200), Error);  // 600 / 200 = 3 runs for 5 folds
 }
 
+TEST(ModelSelection, ForceLevelsCountSetpointsNotFrames) {
+  // 24 setpoints on a 4×3×2 grid 0.5 N apart, three hold-end frames each with 30 mN of
+  // sensor noise (the coarse calibration's hold RMS): 24 levels, whatever the frame count.
+  std::mt19937 rng(7);
+  std::normal_distribution<double> noise(0, 0.03);
+  Eigen::MatrixXd F(72, 3);
+  int r = 0;
+  for (int i = 0; i < 4; ++i)
+    for (int j = 0; j < 3; ++j)
+      for (int k = 0; k < 2; ++k)
+        for (int rep = 0; rep < 3; ++rep, ++r)
+          F.row(r) << 0.5 * i + noise(rng), 0.5 * j + noise(rng), 2.0 + 0.5 * k + noise(rng);
+  EXPECT_EQ(count_force_levels(F, 0.15), 24);
+  EXPECT_EQ(count_force_levels(F, 0.15, 10), 10);  // capped
+  // A tolerance wider than the grid spacing merges setpoints.
+  EXPECT_LT(count_force_levels(F, 0.8), 24);
+  // A 1 N ramp sampled every 10 mN: one level per 0.15 N of path, not 101.
+  Eigen::MatrixXd ramp(101, 3);
+  for (int t = 0; t < 101; ++t) ramp.row(t) << 0.01 * t, 0, 3;
+  EXPECT_EQ(count_force_levels(ramp, 0.15), 7);
+  ramp(5, 0) = NAN;  // skipped
+  EXPECT_EQ(count_force_levels(ramp, 0.15), 7);
+  EXPECT_THROW(count_force_levels(F.leftCols(2), 0.15), Error);
+  EXPECT_THROW(count_force_levels(F, 0), Error);
+}
+
 }  // namespace
 }  // namespace nf

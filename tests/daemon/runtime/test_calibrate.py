@@ -61,7 +61,10 @@ class Base(unittest.TestCase):
             for l in self.logs:
                 with open(l) as f:
                     print(f"---- {l}\n" + f.read()[-6000:], file=sys.stderr)
-        shutil.rmtree(self.d, ignore_errors=True)
+        if os.environ.get("NF_KEEP_TEST_DIR"):
+            print(f"kept {self.d}", file=sys.stderr)
+        else:
+            shutil.rmtree(self.d, ignore_errors=True)
 
     def _outcome_failed(self):
         res = getattr(self, "_outcome", None)
@@ -210,11 +213,15 @@ class CalibrateTest(Base):
               f"{fig(tr['settling_max_s'], 1e3)} ms, overshoot median {fig(tr['overshoot_median'], 100)} / max "
               f"{fig(tr['overshoot_max'], 100)} %, hold RMS median {fig(tr['hold_rms_median_n'], 1e3)} / max "
               f"{fig(tr['hold_rms_max_n'], 1e3)} mN, unsettled {tr['unsettled']}", file=sys.stderr)
-        print(f"\ncoarse calibration: {dur:.1f} s wall ({st['setpoints']} setpoints, hold RMS "
+        print(f"\ncoarse calibration: {dur:.1f} s wall ({st['setpoints']} setpoints, {res['method']}, hold RMS "
               f"{st['hold_rms_n']:.3f} N vs sensor, {st['truth_rms_n']:.3f} N vs truth); held-out "
               f"rms fx {v['rms_fx']:.3f} fy {v['rms_fy']:.3f} fz {v['rms_fz']:.3f} N; live vs sim truth "
               f"rms fx {rms[0]:.3f} fy {rms[1]:.3f} fz {rms[2]:.3f} N over 150 frames", file=sys.stderr)
         self.assertLess(st["truth_rms_n"], 0.1)
+        # 24 calibration setpoints are too few forces for the quadratic response (12
+        # coefficients per pixel): auto keeps the linear one (it chose poly on 2 of 4 runs
+        # without that rule, and its held-out fy reached 1.4 N).
+        self.assertNotIn("poly", res["method"])
         # Live frames include the script's ramps (the coloration lags the force): clear bounds.
         self.assertLess(rms[0], 0.6)
         self.assertLess(rms[1], 0.6)
