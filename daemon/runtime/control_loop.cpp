@@ -6,6 +6,9 @@
 #include <algorithm>
 #include <cerrno>
 #include <cstring>
+#include <fstream>
+#include <sstream>
+#include <vector>
 
 #include "daemon/runtime/log.h"
 
@@ -76,9 +79,11 @@ void ControlLoop::stop() {
 
 std::string ControlLoop::scheduling() const {
   if (realtime_) return "SCHED_FIFO " + std::to_string(cfg_.rt_priority);
-  const int e = sched_errno_.load();
+  const int e = sched_errno_.load(std::memory_order_acquire);
   if (cfg_.rt_priority == 0) return "SCHED_OTHER (control.rt_priority = 0)";
-  return std::string("SCHED_OTHER (SCHED_FIFO refused: ") + std::strerror(e) + ")";
+  std::string s = std::string("SCHED_OTHER (SCHED_FIFO refused: ") + std::strerror(e);
+  if (e != 0 && !sched_cause_.empty()) s += "; " + sched_cause_;
+  return s + ")";
 }
 
 void ControlLoop::stall_for(int64_t duration_ns) {
@@ -115,10 +120,15 @@ void ControlLoop::run() {
       realtime_ = true;
       NF_LOG_INFO("control: SCHED_FIFO priority %d", cfg_.rt_priority);
     } else {
-      sched_errno_ = r;
-      NF_LOG_WARN("control: SCHED_FIFO priority %d refused (%s); running at normal priority — "
-                  "grant LimitRTPRIO or CAP_SYS_NICE for real-time scheduling",
-                  cfg_.rt_priority, std::strerror(r));
+      std::ifstream in("/proc/self/cgroup");
+      std::stringstream text;
+      text << in.rdbuf();
+      sched_cause_ = r == EPERM ? realtime_cgroup_cause(text.str()) : "";
+      sched_errno_.store(r, std::memory_order_release);
+      NF_LOG_WARN("control: SCHED_FIFO priority %d refused (%s); running at normal priority — %s",
+                  cfg_.rt_priority, std::strerror(r),
+                  sched_cause_.empty() ? "grant LimitRTPRIO or CAP_SYS_NICE for real-time scheduling"
+                                       : sched_cause_.c_str());
     }
   }
   prefault_stack();
@@ -194,6 +204,32 @@ void ControlLoop::run() {
       next = now + period_ns;
     }
   }
+}
+
+std::string realtime_cgroup_cause(const std::string& proc_self_cgroup, const std::string& cgroup_root) {
+  std::istringstream lines(proc_self_cgroup);
+  std::string line;
+  while (std::getline(lines, line)) {
+    // "id:controllers:path"; the v1 cpu controller's line lists "cpu" among its controllers.
+    const size_t a = line.find(':'), b = a == std::string::npos ? a : line.find(':', a + 1);
+    if (b == std::string::npos) continue;
+    const std::string ctrl = line.substr(a + 1, b - a - 1), path = line.substr(b + 1);
+    std::vector<std::string> names;
+    std::istringstream cs(ctrl);
+    for (std::string n; std::getline(cs, n, ',');) names.push_back(n);
+    if (std::find(names.begin(), names.end(), "cpu") == names.end()) continue;
+    // The hierarchy is mounted under its controllers' names ("cpu", "cpu,cpuacct").
+    for (const std::string& dir : {std::string("cpu"), ctrl}) {
+      const std::string file = cgroup_root + "/" + dir + (path == "/" ? "" : path) + "/cpu.rt_runtime_us";
+      std::ifstream in(file);
+      long long runtime = -1;
+      if (!(in >> runtime)) continue;
+      if (runtime != 0) return "";
+      return "the cgroup cpu:" + path + " has cpu.rt_runtime_us 0 (" + file +
+             "), so no real-time task may run in it; give it real-time runtime or start nailforced outside it";
+    }
+  }
+  return "";
 }
 
 }  // namespace nf::rt

@@ -93,6 +93,7 @@ class ControlLoop {
   std::atomic<bool> stop_{false};
   std::atomic<bool> realtime_{false};
   std::atomic<int> sched_errno_{0};
+  std::string sched_cause_;  // written before sched_errno_ (release), read after it (acquire)
   std::atomic<uint64_t> heartbeat_{0}, samples_{0}, timeouts_{0}, stale_{0}, overruns_{0};
   std::atomic<int64_t> last_t_ns_{0};
   std::atomic<int64_t> stall_until_ns_{0};
@@ -105,5 +106,14 @@ class ControlLoop {
   std::atomic<uint64_t> lat_count_{0};
   std::atomic<int64_t> lat_max_ns_{0};
 };
+
+// Why SCHED_FIFO was refused when a cgroup is the cause: under cgroup v1 no task of a cpu
+// cgroup whose cpu.rt_runtime_us is 0 may be real-time (EPERM whatever the capabilities),
+// and new cgroups start at 0 (systemd's slices, a manager's init.scope). From
+// proc_self_cgroup ("id:controllers:path" lines, /proc/self/cgroup) and the cpu
+// hierarchy under cgroup_root: one line naming the cgroup and the file, or "" when that is
+// not the cause or cannot be read.
+std::string realtime_cgroup_cause(const std::string& proc_self_cgroup,
+                                  const std::string& cgroup_root = "/sys/fs/cgroup");
 
 }  // namespace nf::rt

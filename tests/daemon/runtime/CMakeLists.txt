@@ -9,7 +9,7 @@ add_test(NAME nailforced_model_fixture
 set_tests_properties(nailforced_model_fixture PROPERTIES FIXTURES_SETUP nailforced_model TIMEOUT 120)
 
 foreach(t ConfigTest NotifyTest ClientsTest ClientExamplesTest RecordingTest LiveLagTest CrashTest ReloadTest
-        SocketActivationTest SoakTest)
+        SocketActivationTest RealtimeCgroupTest SoakTest)
   add_test(NAME nailforced_${t}
     COMMAND python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_nailforced.py $<TARGET_FILE:nailforced> $<TARGET_FILE:nailforce>
             ${NF_DAEMON_TEST_DIR}/model.h5 $<TARGET_FILE:nf_watch_c> ${CMAKE_SOURCE_DIR} ${t})

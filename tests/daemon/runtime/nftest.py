@@ -107,12 +107,13 @@ class Client:
 class Daemon:
     """nailforced on CONFIG, its output in D/daemon<N>.log."""
 
-    def __init__(self, exe, d, config, env=None, log_name="daemon.log"):
+    def __init__(self, exe, d, config, env=None, log_name="daemon.log", preexec_fn=None):
         self.d = d
         e = dict(os.environ)
         e.update(env or {})
         self.log = open(os.path.join(d, log_name), "w+")
-        self.p = subprocess.Popen([exe, "--config", config], env=e, stderr=self.log, stdout=self.log)
+        self.p = subprocess.Popen([exe, "--config", config], env=e, stderr=self.log, stdout=self.log,
+                                  preexec_fn=preexec_fn)
         self.run_dir = os.path.join(d, "run")
         self.data = os.path.join(self.run_dir, "data.sock")
         self.control = os.path.join(self.run_dir, "control.sock")

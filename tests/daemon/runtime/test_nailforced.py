@@ -32,8 +32,8 @@ def write_config(d, model=MODEL, extra=""):
 
 
 class Daemon(nftest.Daemon):
-    def __init__(self, d, config, env=None):
-        super().__init__(NAILFORCED, d, config, env)
+    def __init__(self, d, config, env=None, preexec_fn=None):
+        super().__init__(NAILFORCED, d, config, env, preexec_fn=preexec_fn)
 
 
 class Base(unittest.TestCase):
@@ -807,6 +807,67 @@ class SocketActivationTest(Base):
         self.assertIn("<4>server: closing passed socket 4 named 'junk'", log)
         self.assertIn(f"<6>server: control socket {dm.control} (mode 0660)", log)  # made by the daemon
         self.finish(dm, [data_path], [dm.control])
+
+
+class RealtimeCgroupTest(Base):
+    """SCHED_FIFO refused by a cgroup (cgroup v1 cpu.rt_runtime_us 0): the daemon names the
+    cgroup and the file, and with runtime granted the same daemon gets SCHED_FIFO."""
+
+    CPU = "/sys/fs/cgroup/cpu"
+
+    def own_cpu_cgroup(self):
+        with open("/proc/self/cgroup") as f:
+            for line in f:
+                _, ctrl, path = line.rstrip("\n").split(":", 2)
+                if "cpu" in ctrl.split(","):
+                    return path
+        return None
+
+    @staticmethod
+    def read(path):
+        with open(path) as f:
+            return f.read().strip()
+
+    def test_a_cgroup_without_realtime_runtime_is_named_and_runtime_grants_fifo(self):
+        if os.geteuid() != 0 or not os.path.exists(os.path.join(self.CPU, "cpu.rt_runtime_us")):
+            self.skipTest("needs root and the cgroup v1 cpu controller at " + self.CPU)
+        parent = os.path.join(self.CPU, (self.own_cpu_cgroup() or "/").lstrip("/"))
+        if int(self.read(os.path.join(parent, "cpu.rt_runtime_us"))) < 20000:
+            self.skipTest(f"this test's own cgroup {parent} has no real-time runtime to give")
+        cg = os.path.join(parent, f"nailforce-rt-test-{os.getpid()}")
+        os.mkdir(cg)
+        try:
+            knob = os.path.join(cg, "cpu.rt_runtime_us")
+            self.assertEqual(self.read(knob), "0")  # the kernel's default for a new cgroup
+
+            def enter():
+                with open(os.path.join(cg, "cgroup.procs"), "w") as f:
+                    f.write(str(os.getpid()))
+
+            def scheduling():
+                dm = Daemon(self.d, nftest.sim_config(SRC, self.d, model=MODEL, fifo=True), preexec_fn=enter)
+                self.daemons.append(dm)
+                st = dm.wait_streaming()
+                dm.stop()
+                return st["force"]["scheduling"], dm.logtext()
+
+            s0, log0 = scheduling()
+            print(f"\nin a cgroup with cpu.rt_runtime_us 0: {s0}", file=sys.stderr)
+            self.assertIn("SCHED_FIFO refused: Operation not permitted", s0)
+            self.assertIn(f"has cpu.rt_runtime_us 0 ({knob})", s0)
+            self.assertIn(f"has cpu.rt_runtime_us 0 ({knob})", log0)  # the warning names it too
+            with open(knob, "w") as f:
+                f.write("20000")  # 20 ms per 1 s period: ample for a 500 Hz loop of ~10 us ticks
+            s1, _ = scheduling()
+            print(f"with 20 ms of real-time runtime: {s1}", file=sys.stderr)
+            self.assertEqual(s1, "SCHED_FIFO 80")
+        finally:
+            for _ in range(50):
+                try:
+                    os.rmdir(cg)
+                    break
+                except OSError:
+                    time.sleep(0.1)
 
 
 class SoakTest(Base):

@@ -421,6 +421,29 @@ TEST(ControlLoop, OnAManualClockEveryPeriodIsExactAndTheRingsCountTheirDrops) {
   EXPECT_EQ(lh.bins[0], n);
 }
 
+TEST(ControlLoop, ACgroupWithoutRealTimeRuntimeIsNamedAsTheCause) {
+  // A cgroup v1 tree in a scratch directory: cpu:/init.scope with runtime 0, the root with
+  // 950 ms, a "cpu,cpuacct" mount with runtime.
+  namespace fs = std::filesystem;
+  const fs::path root = fs::temp_directory_path() / ("nf-cgroup-" + std::to_string(::getpid()));
+  fs::create_directories(root / "cpu" / "init.scope");
+  fs::create_directories(root / "cpu,cpuacct" / "svc");
+  auto put = [](const fs::path& p, const char* v) { std::FILE* f = std::fopen(p.c_str(), "w"); std::fputs(v, f); std::fclose(f); };
+  put(root / "cpu" / "cpu.rt_runtime_us", "950000\n");
+  put(root / "cpu" / "init.scope" / "cpu.rt_runtime_us", "0\n");
+  put(root / "cpu,cpuacct" / "svc" / "cpu.rt_runtime_us", "0\n");
+  const std::string r = root.string();
+  const std::string cause = realtime_cgroup_cause("9:name=systemd:/init.scope\n1:cpu:/init.scope\n0::/init.scope\n", r);
+  EXPECT_NE(cause.find("cpu:/init.scope has cpu.rt_runtime_us 0"), std::string::npos) << cause;
+  EXPECT_NE(cause.find(r + "/cpu/init.scope/cpu.rt_runtime_us"), std::string::npos) << cause;
+  EXPECT_EQ(realtime_cgroup_cause("1:cpu:/\n0::/\n", r), "");  // the root has runtime: not the cause
+  EXPECT_NE(realtime_cgroup_cause("4:cpu,cpuacct:/svc\n", r).find("cpu,cpuacct/svc/cpu.rt_runtime_us"), std::string::npos);
+  EXPECT_EQ(realtime_cgroup_cause("0::/user.slice\n", r), "");      // cgroup v2 only: no such file
+  EXPECT_EQ(realtime_cgroup_cause("1:cpu:/missing\n", r), "");      // unreadable: no guess
+  EXPECT_EQ(realtime_cgroup_cause("garbage", r), "");
+  fs::remove_all(root);
+}
+
 TEST(ControlLoop, HistogramQuantiles) {
   PeriodHistogram h;
   // 90 periods exact, 9 at +40 us, 1 at -3000 us.
