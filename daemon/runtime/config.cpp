@@ -4,7 +4,11 @@
 
 #include <cstdlib>
 
+#include "drivers/camera/camera.h"
+#include "drivers/force/force_sensor.h"
 #include "drivers/force/settings.h"
+#include "drivers/haptic/haptic_device.h"
+#include "drivers/haptic/settings.h"
 #include "estimator/error.h"
 
 namespace nf::rt {
@@ -31,6 +35,20 @@ std::filesystem::path env_dir(const char* var, const char* suffix, const char* f
   }
   return fallback;
 }
+
+// A file the configuration names must exist and be a regular file (a typo is refused here,
+// by --check, not found at start). Reading it is the start's job.
+void require_file(const char* key, const std::string& path, const char* expected) {
+  std::error_code ec;
+  const auto st = std::filesystem::status(path, ec);
+  if (!std::filesystem::exists(st))
+    throw Error(std::string(key) + ": \"" + path + "\" does not exist: expected " + expected);
+  if (!std::filesystem::is_regular_file(st))
+    throw Error(std::string(key) + ": \"" + path + "\" is not a regular file: expected " + expected);
+}
+
+// sockaddr_un::sun_path holds 108 bytes with the terminating NUL.
+constexpr size_t kMaxSocketPath = 107;
 
 void read_socket(Settings& s, const char* prefix, SocketConfig& c) {
   const std::string name = std::string(prefix) + "_socket";
@@ -85,17 +103,13 @@ DaemonConfig parse_config(const toml::table& t, const std::filesystem::path& sou
   {
     Settings s(sub(t, "estimator", ""), "estimator");
     c.estimator.model = s.string("model", "");
+    if (!c.estimator.model.empty())
+      require_file("estimator.model", c.estimator.model,
+                   "a model file from `nailforce fit` (.h5), or \"\" to run without one");
     c.estimator.atlas = s.string("atlas", "");
-    if (!c.estimator.atlas.empty()) {
-      std::error_code ec;
-      const auto st = std::filesystem::status(c.estimator.atlas, ec);
-      if (!std::filesystem::exists(st))
-        throw Error("estimator.atlas: \"" + c.estimator.atlas +
-                    "\" does not exist: expected a direction atlas from `nailforce atlas build`, or \"\" for none");
-      if (!std::filesystem::is_regular_file(st))
-        throw Error("estimator.atlas: \"" + c.estimator.atlas +
-                    "\" is not a regular file: expected a direction atlas (.h5), or \"\" for none");
-    }
+    if (!c.estimator.atlas.empty())
+      require_file("estimator.atlas", c.estimator.atlas,
+                   "a direction atlas from `nailforce atlas build` (.h5), or \"\" for none");
     c.estimator.half_window_ms = s.number("half_window_ms", -1, -1, 1000);
     c.estimator.max_gap_ms = s.number("max_gap_ms", 6, 0.1, 1000);
     c.estimator.max_quality = s.number("max_quality", 4, 0, 1e9);
@@ -113,6 +127,16 @@ DaemonConfig parse_config(const toml::table& t, const std::filesystem::path& sou
     read_socket(s, "control", c.server.control);
     if (c.server.data.name == c.server.control.name)
       s.refuse("control_socket", "a name different from server.data_socket");
+    for (const SocketConfig* sock : {&c.server.data, &c.server.control}) {
+      const std::string full = (c.server.runtime_dir / sock->name).string();
+      if (full.size() <= kMaxSocketPath) continue;
+      const std::string why = "a directory short enough for its sockets: " + full + " is " +
+                              std::to_string(full.size()) + " bytes, a Unix socket path at most " +
+                              std::to_string(kMaxSocketPath);
+      if (!dir.empty()) s.refuse("runtime_dir", why);
+      throw Error("server.runtime_dir (from $RUNTIME_DIRECTORY) = \"" + c.server.runtime_dir.string() +
+                  "\": expected " + why);
+    }
     c.server.max_clients = int(s.integer("max_clients", 64, 1, 4096));
     c.server.client_queue = int(s.integer("client_queue", 64, 4, 100000));
     c.server.max_line_bytes = int(s.integer("max_line_bytes", 65536, 256, 1 << 24));
@@ -131,9 +155,11 @@ DaemonConfig parse_config(const toml::table& t, const std::filesystem::path& sou
     c.recorder.deflate = int(s.integer("deflate", 1, 0, 9));
     s.finish();
   }
-  // [camera] is validated by the camera layer (make_camera_from_config) at start.
+  // The backends' settings, through the drivers' own parsers: what the start would refuse,
+  // refused here (and so by --check), with no device opened.
   c.camera = sub(t, "camera", "");
   if (!c.camera.contains("backend")) throw Error("camera.backend: missing (e.g. \"sim\")");
+  camera::check_camera_config(c.camera);
   {
     const toml::table& f = sub(t, "force", "");
     const toml::node* b = f.get("backend");
@@ -146,12 +172,20 @@ DaemonConfig parse_config(const toml::table& t, const std::filesystem::path& sou
       (void)v;
     }
     c.force = sub(f, c.force_backend.c_str(), "force.");
+    const double sensor_hz = force::check_force_settings(c.force_backend, c.force);
+    if (sensor_hz > 0 && sensor_hz + 1e-9 < c.control.rate_hz)
+      throw Error("control.rate_hz = " + haptic::fmt_number(c.control.rate_hz) + ": the force sensor (force." +
+                  c.force_backend + ") delivers only " + haptic::fmt_number(sensor_hz) + " Hz: expected at most " +
+                  haptic::fmt_number(sensor_hz) + " (the loop needs a sensor at least as fast as the loop)");
   }
   if (t.contains("sim")) {
     c.sim = true;
     c.rig = sim::parse_rig_settings(sub(t, "sim", ""));
   }
   c.calibration = parse_calibration_config(t);
+  if (c.calibration.enabled)
+    haptic::check_haptic_settings(c.calibration.backend,
+                                  sub(c.calibration.haptic, c.calibration.backend.c_str(), "haptic."));
   if (c.calibration.enabled && c.calibration.backend == "sim" && !c.sim)
     throw Error("haptic.backend = \"sim\": the simulated device presses the simulated finger: it needs the [sim] rig");
   return c;

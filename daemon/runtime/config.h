@@ -13,6 +13,7 @@
 
 #include "daemon/runtime/calibration.h"
 #include "daemon/sim/sim_rig.h"
+#include "estimator/error.h"
 
 namespace nf::rt {
 
@@ -68,15 +69,28 @@ struct DaemonConfig {
   EstimatorConfig estimator;
   ServerConfig server;
   RecorderConfig recorder;
-  toml::table camera;            // the [camera] table, validated by make_camera_from_config
+  toml::table camera;            // the [camera] table (validated by camera::check_camera_config)
   std::string force_backend;     // force.backend
-  toml::table force;             // [force.<backend>]
+  toml::table force;             // [force.<backend>] (validated by force::check_force_settings)
   bool sim = false;              // a [sim] table is present: the simulated rig drives sim devices
   sim::RigSettings rig;
   CalibrationConfig calibration;  // [haptic], [estop], [calibrate] (docs/calibration.md)
 };
 
-// Throws nf::Error naming the file and key.
+// A configuration error found only at start, once a device is open (the force sensor, as
+// opened, slower than control.rate_hz). main() exits 78 on it, as on every refusal of
+// load_config; any other nf::Error at start is a start-up failure (exit 1).
+class ConfigError : public Error {
+ public:
+  using Error::Error;
+};
+
+// Throws nf::Error naming the file and key. Validates everything that can be validated
+// without opening a device: every key of every table, the settings of the selected camera,
+// force and haptic backends (and of every other [camera.<name>] table present) through the
+// drivers' own parsers, files named by estimator.model and estimator.atlas, the force
+// sensor's rate against control.rate_hz, the socket paths' length. `nailforced --check`
+// runs exactly this; so does every start and SIGHUP reload.
 DaemonConfig load_config(const std::filesystem::path& path);
 DaemonConfig parse_config(const toml::table& t, const std::filesystem::path& source);
 

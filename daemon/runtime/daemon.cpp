@@ -291,7 +291,11 @@ void Daemon::Impl::setup() {
                 cfg.rig.setpoints, profile->duration_s(), rig->tau_s());
   }
   sensor = force::make_force_sensor(cfg.force_backend, cfg.force, force::SensorEnv{&clock, truth});
-  force::require_rate(*sensor, cfg.control.rate_hz, "control.rate_hz");
+  try {  // the rate as the opened sensor reports it (--check compared the configured one)
+    force::require_rate(*sensor, cfg.control.rate_hz, "control.rate_hz");
+  } catch (const Error& e) {
+    throw ConfigError(cfg.source.string() + ": " + e.what());
+  }
   camera = camera::make_camera_from_config(cfg.camera, deps);
   ring_est = std::make_unique<SpscRing<ForceSample>>(size_t(cfg.control.ring_samples));
   ring_rec = std::make_unique<SpscRing<ForceSample>>(size_t(cfg.control.ring_samples));

@@ -15,7 +15,7 @@
 
 namespace {
 constexpr int kExitConfig = 78;  // EX_CONFIG: systemd does not restart on it (RestartPreventExitStatus)
-constexpr int kExitStart = 1;
+constexpr int kExitStart = 1;     // start-up failure (device, socket, model contents): restarted
 
 void usage() {
   std::fprintf(stderr,
@@ -58,7 +58,7 @@ int main(int argc, char** argv) {
     NF_LOG_ERR("configuration refused: %s", e.what());
     return kExitConfig;
   }
-  if (check) {
+  if (check) {  // load_config ran every check that needs no device (config.h)
     std::printf("%s: OK\n", config.c_str());
     return 0;
   }
@@ -70,7 +70,10 @@ int main(int argc, char** argv) {
   try {
     nf::rt::Daemon d(std::move(cfg));
     return d.run();
-  } catch (const nf::Error& e) {
+  } catch (const nf::rt::ConfigError& e) {
+    NF_LOG_ERR("configuration refused: %s", e.what());
+    return kExitConfig;
+  } catch (const nf::Error& e) {  // a device, socket or file that failed: systemd may retry
     NF_LOG_ERR("start-up failed: %s", e.what());
     return kExitStart;
   } catch (const std::exception& e) {

@@ -23,6 +23,7 @@ RigSettings parse_rig_settings(const toml::table& t) {
   r.fz_max_n = s.number("fz_max_n", r.fz_max_n, 0.1, 50);
   r.fs_max_n = s.number("fs_max_n", r.fs_max_n, 0, 20);
   r.mu = s.number("mu", r.mu, 0, 3);
+  if (!(r.mu > 0)) s.refuse("mu", "0 < mu <= 3 (the scripted setpoints need a friction cone)");
   r.tau_s = s.number("tau_s", r.tau_s, -1, 10);
   r.pose_wander_deg = s.number("pose_wander_deg", r.pose_wander_deg, 0, 10);
   r.camera_noise = s.boolean("camera_noise", r.camera_noise);

@@ -601,4 +601,4 @@ std::unique_ptr<Camera> make_aravis(const toml::table& t, const CameraDeps&) {
 
 }  // namespace nf::camera
 
-NF_REGISTER_CAMERA(aravis, &nf::camera::make_aravis)
+NF_REGISTER_CAMERA(aravis, &nf::camera::make_aravis, &nf::camera::parse_aravis_settings)

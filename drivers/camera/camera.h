@@ -114,19 +114,31 @@ std::unique_ptr<Camera> make_camera(std::string_view name, const toml::table& se
 // Reads [camera] with `backend = "<name>"` and passes [camera.<name>] to make_camera.
 std::unique_ptr<Camera> make_camera_from_config(const toml::table& camera_table,
                                                 const CameraDeps& deps = {});
+// Parses and range-checks [camera.<name>] exactly as make_camera does, opening nothing
+// (nailforced --check and every configuration load). Throws nf::Error naming the key.
+void check_camera_settings(std::string_view name, const toml::table& settings);
+// Validates a whole [camera] table: `backend` names a compiled-in backend, and every
+// [camera.<name>] table present passes its backend's check — the selected one and any
+// other kept for switching, so a typo in an unused table is refused too. Any other key of
+// [camera] is refused.
+void check_camera_config(const toml::table& camera_table);
 // Names of the compiled-in backends, sorted.
 std::vector<std::string> camera_backends();
 
-// Backend registration (one line at the end of each backend's .cpp).
+// Backend registration (one line at the end of each backend's .cpp): the factory and the
+// settings check (the backend's parser, run without opening a device).
 using CameraFactory = std::unique_ptr<Camera> (*)(const toml::table&, const CameraDeps&);
-bool register_camera(const char* name, CameraFactory factory);
+using CameraSettingsCheck = void (*)(const toml::table&);
+bool register_camera(const char* name, CameraFactory factory, CameraSettingsCheck check);
 
 }  // namespace nf::camera
 
 // Registers a backend and defines a link anchor so a static library keeps the object
 // file (camera.cpp references every anchor).
-#define NF_REGISTER_CAMERA(id, factory)                                             \
+// `parser`: the backend's settings parser, `Settings parse(const toml::table&)`.
+#define NF_REGISTER_CAMERA(id, factory, parser)                                     \
   namespace nf::camera {                                                            \
   extern const bool kCameraAnchor_##id;                                             \
-  const bool kCameraAnchor_##id = ::nf::camera::register_camera(#id, (factory));    \
+  const bool kCameraAnchor_##id = ::nf::camera::register_camera(                    \
+      #id, (factory), [](const toml::table& t) { (void)(parser)(t); });             \
   }

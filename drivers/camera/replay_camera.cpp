@@ -104,4 +104,4 @@ std::unique_ptr<Camera> make_replay(const toml::table& t, const CameraDeps& deps
 
 }  // namespace nf::camera
 
-NF_REGISTER_CAMERA(replay, &nf::camera::make_replay)
+NF_REGISTER_CAMERA(replay, &nf::camera::make_replay, &nf::camera::parse_replay_settings)

@@ -10,8 +10,8 @@ SimSettings parse_sim_settings(const toml::table& t) {
   SettingsReader r(t, "camera.sim");
   SimSettings s;
   s.fps = r.number("fps", s.fps, 1, 500, "1/s");
-  s.width = int(r.integer("width", s.width, 16, 8192));
-  s.height = int(r.integer("height", s.height, 16, 8192));
+  s.width = int(r.integer("width", s.width, 32, 8192));  // 32: the phantom renderer's least
+  s.height = int(r.integer("height", s.height, 32, 8192));
   s.output = r.choice("output", s.output, {"rgb", "green"});
   s.exposure_us = r.number("exposure_us", s.exposure_us, 1, 1e6, "us");
   if (s.exposure_us * 1e-6 > 1.0 / s.fps)
@@ -72,4 +72,4 @@ std::unique_ptr<Camera> make_sim(const toml::table& t, const CameraDeps& deps) {
 
 }  // namespace nf::camera
 
-NF_REGISTER_CAMERA(sim, &nf::camera::make_sim)
+NF_REGISTER_CAMERA(sim, &nf::camera::make_sim, &nf::camera::parse_sim_settings)

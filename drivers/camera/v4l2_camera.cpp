@@ -376,4 +376,4 @@ std::unique_ptr<Camera> make_v4l2(const toml::table& t, const CameraDeps&) {
 
 }  // namespace nf::camera
 
-NF_REGISTER_CAMERA(v4l2, &nf::camera::make_v4l2)
+NF_REGISTER_CAMERA(v4l2, &nf::camera::make_v4l2, &nf::camera::parse_v4l2_settings)

@@ -45,33 +45,59 @@ std::unique_ptr<ForceSensor> make_replay(const toml::table& t, const std::string
   return std::make_unique<ReplaySensor>(s, std::move(data), clock_of(env));
 }
 
+// One line per backend: the factory and the settings check (parse, open nothing; returns
+// the nominal rate, 0 when the settings do not fix it).
 struct Backend {
   const char* name;
   std::unique_ptr<ForceSensor> (*make)(const toml::table&, const std::string& prefix, const SensorEnv&);
+  double (*check)(const toml::table&, const std::string& prefix);
 };
 
 const Backend kBackends[] = {
-    {"netft", [](const toml::table& t, const std::string& p, const SensorEnv&) -> std::unique_ptr<ForceSensor> {
+    {"netft",
+     [](const toml::table& t, const std::string& p, const SensorEnv&) -> std::unique_ptr<ForceSensor> {
        return std::make_unique<NetFtSensor>(parse_netft_settings(t, p));
-     }},
-    {"ati_can", [](const toml::table& t, const std::string& p, const SensorEnv&) -> std::unique_ptr<ForceSensor> {
+     },
+     [](const toml::table& t, const std::string& p) { return parse_netft_settings(t, p).common.rate_hz; }},
+    {"ati_can",
+     [](const toml::table& t, const std::string& p, const SensorEnv&) -> std::unique_ptr<ForceSensor> {
        return std::make_unique<AtiCanSensor>(parse_ati_can_settings(t, p));
-     }},
-    {"robotiq_rtu", [](const toml::table& t, const std::string& p, const SensorEnv&) -> std::unique_ptr<ForceSensor> {
+     },
+     [](const toml::table& t, const std::string& p) { return parse_ati_can_settings(t, p).common.rate_hz; }},
+    {"robotiq_rtu",
+     [](const toml::table& t, const std::string& p, const SensorEnv&) -> std::unique_ptr<ForceSensor> {
        return std::make_unique<RobotiqModbusSensor>(parse_robotiq_rtu_settings(t, p));
-     }},
-    {"robotiq_tcp", [](const toml::table& t, const std::string& p, const SensorEnv&) -> std::unique_ptr<ForceSensor> {
+     },
+     [](const toml::table& t, const std::string& p) { return parse_robotiq_rtu_settings(t, p).common.rate_hz; }},
+    {"robotiq_tcp",
+     [](const toml::table& t, const std::string& p, const SensorEnv&) -> std::unique_ptr<ForceSensor> {
        return std::make_unique<RobotiqModbusSensor>(parse_robotiq_tcp_settings(t, p));
-     }},
+     },
+     [](const toml::table& t, const std::string& p) { return parse_robotiq_tcp_settings(t, p).common.rate_hz; }},
     {"robotiq_stream",
      [](const toml::table& t, const std::string& p, const SensorEnv&) -> std::unique_ptr<ForceSensor> {
        return std::make_unique<RobotiqStreamSensor>(parse_robotiq_stream_settings(t, p));
-     }},
-    {"sim", [](const toml::table& t, const std::string& p, const SensorEnv& e) -> std::unique_ptr<ForceSensor> {
+     },
+     [](const toml::table& t, const std::string& p) { return parse_robotiq_stream_settings(t, p).common.rate_hz; }},
+    {"sim",
+     [](const toml::table& t, const std::string& p, const SensorEnv& e) -> std::unique_ptr<ForceSensor> {
        return std::make_unique<SimSensor>(parse_sim_settings(t, p), clock_of(e), e.truth);
+     },
+     [](const toml::table& t, const std::string& p) { return parse_sim_settings(t, p).common.rate_hz; }},
+    {"replay", make_replay,
+     [](const toml::table& t, const std::string& p) {
+       const ReplaySettings s = parse_replay_settings(t, p);
+       return s.common.rate_hz > 0 ? s.common.rate_hz * s.speed : 0.0;  // as make_replay
      }},
-    {"replay", make_replay},
 };
+
+const Backend& find_backend(std::string_view name) {
+  for (const Backend& b : kBackends)
+    if (name == b.name) return b;
+  std::string known;
+  for (const Backend& b : kBackends) known += (known.empty() ? "" : ", ") + std::string("\"") + b.name + "\"";
+  throw Error("force.backend = \"" + std::string(name) + "\": expected one of " + known);
+}
 
 }  // namespace
 
@@ -86,11 +112,11 @@ const std::vector<std::string>& force_backends() {
 
 std::unique_ptr<ForceSensor> make_force_sensor(std::string_view name, const toml::table& settings,
                                                const SensorEnv& env) {
-  for (const Backend& b : kBackends)
-    if (name == b.name) return b.make(settings, "force." + std::string(name), env);
-  std::string known;
-  for (const Backend& b : kBackends) known += (known.empty() ? "" : ", ") + std::string("\"") + b.name + "\"";
-  throw Error("force.backend = \"" + std::string(name) + "\": expected one of " + known);
+  return find_backend(name).make(settings, "force." + std::string(name), env);
+}
+
+double check_force_settings(std::string_view name, const toml::table& settings) {
+  return find_backend(name).check(settings, "force." + std::string(name));
 }
 
 void require_rate(const ForceSensor& sensor, double loop_hz, std::string_view loop_key) {

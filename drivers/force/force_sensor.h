@@ -120,6 +120,13 @@ const std::vector<std::string>& force_backends();
 std::unique_ptr<ForceSensor> make_force_sensor(std::string_view name, const toml::table& settings,
                                                const SensorEnv& env = {});
 
+// Parses and range-checks [force.<name>] exactly as make_force_sensor does, opening
+// nothing and reading no recording (nailforced --check and every configuration load).
+// Returns the sensor's nominal rate in Hz as far as the settings fix it (what info().rate_hz
+// will say), or 0 when only the device or the recording tells (replay without rate_hz).
+// Throws nf::Error like make_force_sensor.
+double check_force_settings(std::string_view name, const toml::table& settings);
+
 // The controller calls this at load: a sensor slower than the loop it would feed is
 // refused. Throws nf::Error naming both rates and `loop_key`.
 void require_rate(const ForceSensor& sensor, double loop_hz, std::string_view loop_key);

@@ -46,6 +46,23 @@ bool haptic_backend_built(std::string_view name) {
   return false;
 }
 
+namespace {
+
+[[noreturn]] void refuse_mlhi_unbuilt() {
+  throw Error(
+      "haptic.backend = \"mlhi\": this build has no mlhi (Maglev) backend: reconfigure with "
+      "-DNF_MLHI_SDK=<path to the Maglev SDK, holding include/ml_api.h and lib/> and rebuild "
+      "(docs/haptic.md)");
+}
+
+[[noreturn]] void refuse_unknown(std::string_view name) {
+  std::string known;
+  for (const char* n : {"sim", "mlhi"}) known += (known.empty() ? "\"" : ", \"") + std::string(n) + "\"";
+  throw Error("haptic.backend = \"" + std::string(name) + "\": expected one of " + known);
+}
+
+}  // namespace
+
 std::unique_ptr<HapticDevice> make_haptic_device(std::string_view name, const toml::table& settings,
                                                  const HapticEnv& env) {
   const std::string prefix = "haptic." + std::string(name);
@@ -54,16 +71,22 @@ std::unique_ptr<HapticDevice> make_haptic_device(std::string_view name, const to
 #ifdef NF_HAVE_MLHI
     return std::make_unique<MlhiDevice>(parse_mlhi_settings(settings, prefix));
 #else
-    (void)settings;
-    throw Error(
-        "haptic.backend = \"mlhi\": this build has no mlhi (Maglev) backend: reconfigure with "
-        "-DNF_MLHI_SDK=<path to the Maglev SDK, holding include/ml_api.h and lib/> and rebuild "
-        "(docs/haptic.md)");
+    refuse_mlhi_unbuilt();
 #endif
   }
-  std::string known;
-  for (const char* n : {"sim", "mlhi"}) known += (known.empty() ? "\"" : ", \"") + std::string(n) + "\"";
-  throw Error("haptic.backend = \"" + std::string(name) + "\": expected one of " + known);
+  refuse_unknown(name);
+}
+
+void check_haptic_settings(std::string_view name, const toml::table& settings) {
+  const std::string prefix = "haptic." + std::string(name);
+  if (name == "sim") {
+    (void)parse_plant_settings(settings, prefix);
+  } else if (name == "mlhi") {
+    (void)parse_mlhi_settings(settings, prefix);
+    if (!haptic_backend_built(name)) refuse_mlhi_unbuilt();
+  } else {
+    refuse_unknown(name);
+  }
 }
 
 std::unique_ptr<HapticDevice> make_haptic_device(const toml::table& haptic, const HapticEnv& env) {

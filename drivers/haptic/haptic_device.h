@@ -91,6 +91,11 @@ bool haptic_backend_built(std::string_view name);
 std::unique_ptr<HapticDevice> make_haptic_device(std::string_view name, const toml::table& settings,
                                                  const HapticEnv& env = {});
 
+// Parses and range-checks [haptic.<name>] as make_haptic_device does, opening nothing
+// (nailforced --check and every configuration load); "mlhi" in a build without the SDK is
+// refused after its table is checked. Throws nf::Error like make_haptic_device.
+void check_haptic_settings(std::string_view name, const toml::table& settings);
+
 // Reads [haptic] { backend = "...", [haptic.<backend>] ... } and makes that backend.
 std::unique_ptr<HapticDevice> make_haptic_device(const toml::table& haptic_table, const HapticEnv& env = {});
 

@@ -68,7 +68,7 @@ class ConfigTest(Base):
             self.assertIn(old, text)
             with open(path, "w") as f:
                 f.write(text.replace(old, new, 1))
-            # --check validates the file; a device-level key is checked at start.
+            # A start refuses each (so does --check: test_bad_driver_settings_...).
             r = subprocess.run([NAILFORCED, "--config", path], capture_output=True, text=True, timeout=20,
                                env=dict(os.environ, NOTIFY_SOCKET=""))
             self.assertNotEqual(r.returncode, 0, key)
@@ -79,6 +79,103 @@ class ConfigTest(Base):
     def test_check_accepts_sim_toml(self):
         r = subprocess.run([NAILFORCED, "--check", "--config", write_config(self.d)], capture_output=True, text=True)
         self.assertEqual(r.returncode, 0, r.stderr)
+
+    def edited_config(self, old, new):
+        path = write_config(self.d)
+        with open(path) as f:
+            text = f.read()
+        self.assertIn(old, text)
+        with open(path, "w") as f:
+            f.write(text.replace(old, new, 1))
+        return path
+
+    def start_exit(self, path):
+        """A real start on PATH: (exit code, stderr); None if it was still running after 20 s."""
+        with open(os.path.join(self.d, "start.log"), "w+") as log:
+            p = subprocess.Popen([NAILFORCED, "--config", path], stdout=log, stderr=log,
+                                 env=dict(os.environ, NOTIFY_SOCKET=""))
+            try:
+                code = p.wait(20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+                code = None
+            log.seek(0)
+            return code, log.read()
+
+    def test_bad_driver_settings_are_refused_by_check_and_start_with_78(self):
+        # Issue 15 item 5: --check said OK to settings the start refused (exit 1, which
+        # systemd's Restart=on-failure restarts forever). Every backend's settings go
+        # through its own parser at load: --check and the start both refuse with 78 (EX_CONFIG,
+        # RestartPreventExitStatus), naming the key and the value.
+        long_dir = "/tmp/" + "d" * 100
+        cases = [  # (old text, new text, what the refusal must say)
+            ("width = 320", "width = 0", "camera.sim.width = 0"),
+            ("width = 320", "width = 100000", "camera.sim.width = 100000"),
+            ("noise_force_n = 0.007", "noise_force_n = inf", "force.sim.noise_force_n = inf"),
+            ("noise_force_n = 0.007", "noise_force_n = -1", "force.sim.noise_force_n = -1"),
+            ("fps = 30", "fps = nan", "camera.sim.fps = nan"),
+            ("noise_force_n = 0.007", "noise_force_n = 0.007\ndropout_ms = -5", "force.sim.dropout_ms = -5"),
+            ("height = 240", "heigth = 240", "camera.sim.heigth: unknown key"),
+            # a table for a backend that is not selected is still checked
+            ("[camera.sim]", "[camera.v4l2]\ndevice = \"/dev/video0\"\nfps = 0\n[camera.sim]", "camera.v4l2.fps = 0"),
+            ("[camera.sim]", "[camera.nosuch]\n[camera.sim]", "camera.nosuch: unknown key"),
+            ("[haptic.sim]\n", "[haptic.sim]\nmass_kg = -inf\n", "haptic.sim.mass_kg = -inf"),
+            ("fz_max_n = 8.0\nfs_max_n = 3.0\n\n", "fz_max_n = 8.0\nfs_max_n = 3.0\nmu = 0\n\n", "sim.mu = 0"),
+            # the sim sensor is slower than the control loop (500 Hz)
+            ("rate_hz = 500\nnoise", "rate_hz = 400\nnoise", "control.rate_hz = 500: the force sensor (force.sim) "
+                                                              "delivers only 400 Hz"),
+            (f'model = "{MODEL}"', f'model = "{self.d}/no-such-model.h5"',
+             f'estimator.model: "{self.d}/no-such-model.h5" does not exist'),
+            ('runtime_dir = "', f'runtime_dir = "{long_dir}', f'server.runtime_dir = "{long_dir}{self.d}/run": '
+                                                                "expected a directory short enough for its sockets"),
+            ("[force.sim]", "[force.sim", "nailforced.toml:"),  # not TOML
+        ]
+        for old, new, said in cases:
+            with self.subTest(new=new):
+                path = self.edited_config(old, new)
+                r = subprocess.run([NAILFORCED, "--check", "--config", path], capture_output=True, text=True,
+                                   timeout=20)
+                self.assertEqual(r.returncode, 78, f"--check: {r.stdout}{r.stderr}")
+                self.assertIn(said, r.stderr)
+                self.assertIn(path, r.stderr)  # the file the user gave
+                self.assertTrue(r.stderr.startswith("<3>configuration refused: "), r.stderr)
+                code, log = self.start_exit(path)
+                self.assertEqual(code, 78, f"start: {log}")
+                self.assertIn(said, log)
+        self.assertFalse(os.path.exists(long_dir))
+        missing = os.path.join(self.d, "no-such.toml")
+        r = subprocess.run([NAILFORCED, "--check", "--config", missing], capture_output=True, text=True, timeout=20)
+        self.assertEqual(r.returncode, 78, r.stderr)
+        self.assertIn(missing, r.stderr)
+        self.assertEqual(self.start_exit(missing)[0], 78)
+
+    def test_a_sensor_slower_than_the_loop_found_at_start_is_a_configuration_error(self):
+        # A replayed recording's rate is known only once the file is read (force.replay
+        # without rate_hz): --check cannot tell; the start refuses with 78, not 1.
+        session = os.path.join(os.path.dirname(MODEL), "calib.h5")
+        path = self.edited_config("[force]\nbackend = \"sim\"\n[force.sim]\nrate_hz = 500\nnoise_force_n = 0.007\nseed = 1\n",
+                                  f'[force]\nbackend = "replay"\n[force.replay]\npath = "{session}"\n')
+        with open(path) as f:
+            text = f.read()
+        with open(path, "w") as f:
+            f.write(text.replace("rate_hz = 500", "rate_hz = 5000", 1))
+        r = subprocess.run([NAILFORCED, "--check", "--config", path], capture_output=True, text=True, timeout=20)
+        self.assertEqual(r.returncode, 0, r.stderr)
+        code, log = self.start_exit(path)
+        self.assertEqual(code, 78, log)
+        self.assertIn("<3>configuration refused: " + path + ": control.rate_hz = 5000: the force sensor (replay", log)
+
+    def test_a_device_that_cannot_be_opened_is_a_start_failure_not_a_configuration_error(self):
+        # Valid settings, missing hardware: exit 1, so systemd's Restart=on-failure retries
+        # (the camera may be plugged in by then); --check, which opens nothing, says OK.
+        path = self.edited_config("[camera]\nbackend = \"sim\"",
+                                  f'[camera]\nbackend = "v4l2"\n[camera.v4l2]\ndevice = "{self.d}/video-absent"')
+        r = subprocess.run([NAILFORCED, "--check", "--config", path], capture_output=True, text=True, timeout=20)
+        self.assertEqual(r.returncode, 0, r.stderr)
+        code, log = self.start_exit(path)
+        self.assertEqual(code, 1, log)
+        self.assertIn("<3>start-up failed: camera.v4l2.device = \"" + self.d + "/video-absent\": cannot open", log)
 
 
 class NotifyTest(Base):
