@@ -5,9 +5,11 @@ sim-rig config a test runs on, a newline-JSON socket client, and a daemon proces
 """
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
+import tempfile
 import time
 
 
@@ -35,6 +37,26 @@ def sim_config(src, d, model="", extra="", fifo=False, test_hooks=True, replace=
     with open(path, "w") as f:
         f.write(base + extra)
     return path
+
+
+def stage_for_others(*exes):
+    """Copies the executables EXES into a fresh directory under /tmp that every user may
+    enter (0755), each copy 0755, for tests that run them as another user: the checkout (and
+    so the build tree) may sit below a directory other users cannot enter (CI's folder, a
+    0700 mktemp -d, a home directory). Returns (directory, [copies]); the caller removes the
+    directory. The binaries need nothing from the source or build tree at run time."""
+    base = "/tmp"
+    if not os.stat(base).st_mode & 0o001:
+        raise AssertionError(f"{base} is not world-traversable: cannot stage files for other users")
+    d = tempfile.mkdtemp(prefix="nfstage-", dir=base)
+    os.chmod(d, 0o755)
+    copies = []
+    for exe in exes:
+        dst = os.path.join(d, os.path.basename(exe))
+        shutil.copyfile(exe, dst)
+        os.chmod(dst, 0o755)
+        copies.append(dst)
+    return d, copies
 
 
 def stop_process(p, timeout=15, what="the process"):

@@ -16,6 +16,10 @@ and no other groups):
   - with the control socket's file mode opened to everyone (0666), the daemon itself still
     refuses control clients outside nf-test-control (not_permitted, logged with the uid).
 The users and groups are removed in teardown, whatever happened. Not root: exit 77 (skip).
+Everything the test users run or reach lives under /tmp, not in the checkout: the sockets
+in the test's 0755 directory, the CLI as a copy staged there (nftest.stage_for_others), so the
+test passes wherever the checkout sits, even below a directory they cannot enter (0700).
+The daemon, its config and the model are root's.
 """
 import errno
 import grp
@@ -30,10 +34,21 @@ import tempfile
 import time
 import unittest
 
-NAILFORCED, MODEL, SRC, NAILFORCE = sys.argv[1:5]
+NAILFORCED, MODEL, SRC, BUILT_NAILFORCE = sys.argv[1:5]
 del sys.argv[1:5]
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import nftest  # noqa: E402
+
+NAILFORCE = STAGE = None  # the CLI as the test users run it: a copy staged in STAGE (setUpModule)
+
+
+def setUpModule():
+    global NAILFORCE, STAGE
+    STAGE, (NAILFORCE,) = nftest.stage_for_others(BUILT_NAILFORCE)
+
+
+def tearDownModule():
+    shutil.rmtree(STAGE, ignore_errors=True)
 
 GROUPS = ["nf-test-data", "nf-test-control"]
 USERS = {"nf-test-ro": "nf-test-data", "nf-test-ctl": "nf-test-control", "nf-test-out": None}
@@ -151,6 +166,7 @@ class AccessTest(unittest.TestCase):
             code = 0
             try:
                 os.close(r)
+                os.chdir("/")  # not the build directory, which the user may not enter
                 os.setgroups([])
                 os.setgid(pw.pw_gid)
                 os.setuid(pw.pw_uid)

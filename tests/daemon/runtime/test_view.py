@@ -85,11 +85,13 @@ class Lines:
 
 
 class View:
-    def __init__(self, args, user=None):
-        cmd = [NAILFORCE, "view", "--listen", "127.0.0.1:0"] + args
+    def __init__(self, args, user=None, exe=None):
+        cmd = [exe or NAILFORCE, "view", "--listen", "127.0.0.1:0"] + args
         if user:
             cmd = ["setpriv", "--reuid", str(user), "--regid", str(user), "--clear-groups"] + cmd
-        self.p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        # Another user may not enter the build directory (the checkout below a 0700 parent).
+        self.p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                  cwd="/" if user else None)
         line = self.p.stdout.readline()
         m = re.search(r"http://127\.0\.0\.1:(\d+)/", line)
         if not m:
@@ -441,9 +443,12 @@ class ViewTest(unittest.TestCase):
     def test_control_refused_by_the_socket_mode(self):
         # The view as user nobody: the data socket (0666) opens, the control socket (0660,
         # root's group) does not, so the page is read-only and control posts are refused.
-        if subprocess.run(["setpriv", "--reuid", "65534", "--regid", "65534", "--clear-groups", "test", "-x", NAILFORCE]).returncode:
-            self.skipTest("the build tree is not accessible to user nobody")
-        v = View(["--runtime-dir", os.path.join(self.d, "run")], user=65534)
+        # nobody runs a copy staged under /tmp: the build tree may be out of its reach.
+        stage, (exe,) = nftest.stage_for_others(NAILFORCE)
+        self.addCleanup(shutil.rmtree, stage, True)
+        if subprocess.run(["setpriv", "--reuid", "65534", "--regid", "65534", "--clear-groups", "test", "-x", exe]).returncode:
+            self.skipTest(f"{exe} is not executable by user nobody (/tmp mounted noexec?)")
+        v = View(["--runtime-dir", os.path.join(self.d, "run")], user=65534, exe=exe)
         try:
             ev = sse_events(v, ["status"])
             self.assertIn("status", ev)
