@@ -19,6 +19,7 @@ add_library(nf_runtime
   model_slot.cpp
   file_probe.cpp
   recorder.cpp
+  recorder_file.cpp
   event_loop.cpp
   server.cpp
   memory_lock.cpp

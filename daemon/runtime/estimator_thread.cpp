@@ -91,6 +91,7 @@ FrameResult EstimatorThread::process(const camera::Frame& f) {
     drain_forces();
   }
   r.paired = pair_force(history_, f.mid_exposure_t_ns, ps);
+  r.half_window_ns = ps.half_window_ns;
   if (r.paired.covered) r.flags |= kFlagCovered;
   else uncovered_.fetch_add(1);
   // Keep the last 2 s of samples.

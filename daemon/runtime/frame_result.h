@@ -45,6 +45,7 @@ struct FrameResult {
   double exposure_us = 0;
   uint32_t flags = 0;           // FrameFlag bits
   PairedForce paired;           // mean measured wrench over the exposure window
+  int64_t half_window_ns = 0;   // that window: frame_t_ns ± this (the recorder keeps its samples). Unit: [ns]
   Eigen::Vector3d force = Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());  // [N]
   Eigen::Matrix3d cov = Eigen::Matrix3d::Constant(std::numeric_limits<double>::quiet_NaN());    // [N²]
   double quality = std::numeric_limits<double>::quiet_NaN();

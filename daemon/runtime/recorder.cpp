@@ -3,20 +3,16 @@
 #include <pthread.h>
 #include <unistd.h>
 
-#include <cerrno>
-#include <cstring>
+#include <algorithm>
+#include <iterator>
+#include <optional>
 
 #include "daemon/runtime/log.h"
+#include "daemon/runtime/recorder_file.h"
 #include "estimator/error.h"
 #include "estimator/h5.h"
-#include "estimator/model_file.h"
-#include "nailforce/version.h"
 
 namespace nf::rt {
-
-namespace {
-constexpr size_t kEventBytes = 1024;  // fixed-length event strings (SWMR has no VL writes)
-}
 
 nlohmann::json RecordingInfo::to_json() const {
   return {{"active", active},           {"path", path},
@@ -28,19 +24,6 @@ nlohmann::json RecordingInfo::to_json() const {
           {"buffers", buffers}, {"buffer_bytes", buffer_bytes},
           {"last_error", last_error}};
 }
-
-struct Recorder::File {
-  h5::File f;
-  h5::Handle images, frame_t, frame_id, forces_t, wrench, pair_w, pair_n, pair_cov, pred_seq,
-      pred_pub, pred_f, pred_cov, pred_q, pred_flags, ev_t, ev_json;
-  hid_t image_type = H5T_NATIVE_UINT8;
-  h5::Handle ev_type;
-  hsize_t n_frames = 0, n_samples = 0, n_events = 0;
-  uint64_t ring_drops_at_start = 0;
-  int64_t last_t_ns = INT64_MIN;
-  std::vector<int64_t> t_buf;
-  std::vector<double> w_buf;
-};
 
 Recorder::Recorder(Clock& clock, SpscRing<ForceSample>& forces, const RecorderConfig& cfg, Failed on_failure)
     : clock_(clock), ring_(forces), cfg_(cfg), on_failure_(std::move(on_failure)) {}
@@ -69,19 +52,15 @@ void Recorder::set_tuning(int flush_interval_ms, int deflate) {
 }
 
 void Recorder::flush_file() {
-  File& f = *file_;
-  if (H5Fflush(f.f, H5F_SCOPE_GLOBAL) < 0) throw Error(f.f.path + ": flush failed (disk full?)");
-  // H5Fflush hands the data to the kernel; fsync makes it survive a power loss too.
-  void* handle = nullptr;
-  if (H5Fget_vfd_handle(f.f, H5P_DEFAULT, &handle) >= 0 && handle != nullptr && fsync(*static_cast<int*>(handle)) != 0)
-    throw Error(f.f.path + ": fsync failed: " + std::strerror(errno));
+  RecorderFile& f = *file_;
+  f.flush();
   const int64_t now = clock_.now_ns();
   last_flush_ns_ = now;
   std::lock_guard lock(mu_);
   ++info_.flushes;
-  info_.flushed_frames = f.n_frames;
-  info_.flushed_samples = f.n_samples;
-  info_.flushed_events = f.n_events;
+  info_.flushed_frames = f.durable_frames;
+  info_.flushed_samples = f.durable_samples;
+  info_.flushed_events = f.durable_events;
   info_.last_flush_t_ns = now;
 }
 
@@ -156,134 +135,17 @@ RecordingInfo Recorder::info() const {
   return i;
 }
 
-void Recorder::open_file(const Command& c, const cv::Mat& first) {
-  auto file = std::make_unique<File>();
-  const std::string p = c.path.string();
-  file->f = h5::File::create(c.path);
-  h5::File& f = file->f;
-  h5::set_attr(f, "format", std::string("nailforce-session"));
-  h5::set_attr(f, "format_version", int64_t{1});
-  h5::set_attr(f, "software_version", std::string(NF_VERSION));
-  h5::set_attr(f, "created_utc", utc_timestamp());
-  h5::set_attr(f, "source", std::string("nailforced"));
-  h5::set_attr(f, "meta_json", c.meta.dump());
-  h5::set_attr(f, "force_frame",
-               std::string("docs/force-frame.md: +fx lateral toward image right, +fy toward "
-                           "the fingertip, +fz normal pressing (fz >= 0)"));
-  h5::set_attr(f, "clock", std::string("CLOCK_MONOTONIC"));
-  h5::set_attr(f, "recorder_flags",
-               std::string("predictions/flags bits: 1 frame_ok, 2 covered, 4 model, 8 registered, "
-                           "16 in_range, 32 residual_ok, 64 usable"));
-
-  const int ch = first.channels();
-  const int bits = first.depth() == CV_16U ? 16 : 8;
-  file->image_type = bits == 16 ? H5T_NATIVE_UINT16 : H5T_NATIVE_UINT8;
-  h5::Handle frames = h5::create_group(f, "frames");
-  h5::set_attr(frames, "width", int64_t{first.cols});
-  h5::set_attr(frames, "height", int64_t{first.rows});
-  h5::set_attr(frames, "channels", int64_t{ch});
-  h5::set_attr(frames, "bit_depth", int64_t{bits});
-  h5::set_attr(frames, "channel_order", std::string(ch == 3 ? "RGB" : "gray"));
-  const hsize_t H = hsize_t(first.rows), W = hsize_t(first.cols), C = hsize_t(ch);
+void Recorder::open_file(const Command& c, const Item& first) {
   int deflate = 0;
   {
     std::lock_guard lock(mu_);
     deflate = cfg_.deflate;
   }
-  file->images = h5::create_chunked(frames, "images", file->image_type, {0, H, W, C}, {1, H, W, C}, deflate);
-  h5::set_attr(file->images, "dims", std::string("frame, row, column, channel"));
-  file->frame_t = h5::create_chunked(frames, "t_ns", H5T_NATIVE_INT64, {0}, {256}, 0);
-  h5::set_attr(file->frame_t, "units", std::string("ns"));
-  h5::set_attr(file->frame_t, "meaning", std::string("mid-exposure time, host CLOCK_MONOTONIC"));
-  file->frame_id = h5::create_chunked(frames, "frame_id", H5T_NATIVE_INT64, {0}, {256}, 0);
-
-  h5::Handle forces = h5::create_group(f, "forces");
-  file->forces_t = h5::create_chunked(forces, "t_ns", H5T_NATIVE_INT64, {0}, {4096}, 0);
-  file->wrench = h5::create_chunked(forces, "wrench", H5T_NATIVE_DOUBLE, {0, 6}, {4096, 6}, 0);
-  h5::set_attr(file->wrench, "columns", std::string("fx,fy,fz,tx,ty,tz"));
-  h5::set_attr(file->wrench, "units", std::string("N,N,N,N*m,N*m,N*m"));
-
-  h5::Handle pairing = h5::create_group(f, "pairing");
-  file->pair_w = h5::create_chunked(pairing, "wrench", H5T_NATIVE_DOUBLE, {0, 6}, {256, 6}, 0);
-  file->pair_n = h5::create_chunked(pairing, "n_samples", H5T_NATIVE_INT64, {0}, {256}, 0);
-  file->pair_cov = h5::create_chunked(pairing, "covered", H5T_NATIVE_INT64, {0}, {256}, 0);
-
-  h5::Handle pred = h5::create_group(f, "predictions");
-  file->pred_seq = h5::create_chunked(pred, "seq", H5T_NATIVE_INT64, {0}, {256}, 0);
-  file->pred_pub = h5::create_chunked(pred, "publish_t_ns", H5T_NATIVE_INT64, {0}, {256}, 0);
-  file->pred_f = h5::create_chunked(pred, "force", H5T_NATIVE_DOUBLE, {0, 3}, {256, 3}, 0);
-  file->pred_cov = h5::create_chunked(pred, "cov", H5T_NATIVE_DOUBLE, {0, 9}, {256, 9}, 0);
-  file->pred_q = h5::create_chunked(pred, "quality", H5T_NATIVE_DOUBLE, {0}, {256}, 0);
-  file->pred_flags = h5::create_chunked(pred, "flags", H5T_NATIVE_INT64, {0}, {256}, 0);
-
-  h5::Handle ev = h5::create_group(f, "events");
-  file->ev_t = h5::create_chunked(ev, "t_ns", H5T_NATIVE_INT64, {0}, {64}, 0);
-  file->ev_type = h5::Handle(H5Tcopy(H5T_C_S1), H5Tclose);
-  H5Tset_size(file->ev_type, kEventBytes);
-  H5Tset_strpad(file->ev_type, H5T_STR_NULLPAD);
-  H5Tset_cset(file->ev_type, H5T_CSET_UTF8);
-  file->ev_json = h5::create_chunked(ev, "json", file->ev_type, {0}, {64}, 0);
-
-  if (H5Fstart_swmr_write(f) < 0) throw Error(p + ": cannot switch to SWMR writing");
-  file->ring_drops_at_start = ring_.drops();
-  {
-    std::lock_guard lock(mu_);  // info() reads file_ on the main thread (TSan, issue 9)
-    file_ = std::move(file);
-  }
-  last_flush_ns_ = clock_.now_ns();
-}
-
-void Recorder::open_append(const Command& c, const cv::Mat& first) {
-  auto file = std::make_unique<File>();
-  const std::string p = c.path.string();
-  if (!std::filesystem::exists(c.path)) throw Error(p + ": no such session to append to");
-  h5::Handle fapl(H5Pcreate(H5P_FILE_ACCESS), H5Pclose);
-  H5Pset_libver_bounds(fapl, H5F_LIBVER_V110, H5F_LIBVER_LATEST);
-  // A writer killed while recording leaves the superblock marked open for SWMR writing;
-  // clear the mark as `h5clear -s` does (the file is consistent up to its last flush).
-  hbool_t clear = 1;
-  H5Pset(fapl, "clear_status_flags", &clear);
-  const hid_t id = H5Fopen(p.c_str(), H5F_ACC_RDWR, fapl);
-  if (id < 0) throw Error(p + ": cannot reopen the session for appending");
-  file->f = h5::File{h5::Handle(id, H5Fclose), p};
-  h5::File& f = file->f;
-  if (!h5::has_attr(f, "format") || h5::get_attr_string(f, "format") != "nailforce-session")
-    throw Error(p + ": not a nailforce session file");
-  file->images = h5::open_dataset(f, "frames/images");
-  const auto d = h5::dims(file->images);
-  if (d.size() != 4 || d[1] != hsize_t(first.rows) || d[2] != hsize_t(first.cols) || d[3] != hsize_t(first.channels()))
-    throw Error(p + ": its frames are not the camera's size and format now: cannot append");
-  {
-    h5::Handle t(H5Dget_type(file->images), H5Tclose);
-    file->image_type = H5Tget_size(t) == 2 ? H5T_NATIVE_UINT16 : H5T_NATIVE_UINT8;
-    if ((first.depth() == CV_16U) != (H5Tget_size(t) == 2)) throw Error(p + ": bit depth differs: cannot append");
-  }
-  file->frame_t = h5::open_dataset(f, "frames/t_ns");
-  file->frame_id = h5::open_dataset(f, "frames/frame_id");
-  file->forces_t = h5::open_dataset(f, "forces/t_ns");
-  file->wrench = h5::open_dataset(f, "forces/wrench");
-  file->pair_w = h5::open_dataset(f, "pairing/wrench");
-  file->pair_n = h5::open_dataset(f, "pairing/n_samples");
-  file->pair_cov = h5::open_dataset(f, "pairing/covered");
-  file->pred_seq = h5::open_dataset(f, "predictions/seq");
-  file->pred_pub = h5::open_dataset(f, "predictions/publish_t_ns");
-  file->pred_f = h5::open_dataset(f, "predictions/force");
-  file->pred_cov = h5::open_dataset(f, "predictions/cov");
-  file->pred_q = h5::open_dataset(f, "predictions/quality");
-  file->pred_flags = h5::open_dataset(f, "predictions/flags");
-  file->ev_t = h5::open_dataset(f, "events/t_ns");
-  file->ev_json = h5::open_dataset(f, "events/json");
-  file->ev_type = h5::Handle(H5Tcopy(H5T_C_S1), H5Tclose);
-  H5Tset_size(file->ev_type, kEventBytes);
-  H5Tset_strpad(file->ev_type, H5T_STR_NULLPAD);
-  H5Tset_cset(file->ev_type, H5T_CSET_UTF8);
-  // A crash can leave datasets of one group at different lengths: continue after the
-  // shortest (frames/t_ns is written last, so a frame with a time is whole).
-  file->n_frames = h5::dims(file->frame_t)[0];
-  file->n_samples = std::min(h5::dims(file->forces_t)[0], h5::dims(file->wrench)[0]);
-  file->n_events = std::min(h5::dims(file->ev_t)[0], h5::dims(file->ev_json)[0]);
-  if (file->n_samples > 0) h5::read_rows(file->forces_t, H5T_NATIVE_INT64, file->n_samples - 1, 1, &file->last_t_ns);
-  if (H5Fstart_swmr_write(f) < 0) throw Error(p + ": cannot switch to SWMR writing");
+  std::unique_ptr<RecorderFile> file =
+      c.append ? RecorderFile::append(c.path, first.image) : RecorderFile::create(c.path, c.meta, first.image, deflate);
+  // docs/daemon.md: each recorded frame's window is in the file. The force rows start at
+  // the first frame's window (from history_: it may begin before the request).
+  file->first_lo_ns = first.r.frame_t_ns - std::max<int64_t>(0, first.r.half_window_ns);
   file->ring_drops_at_start = ring_.drops();
   {
     std::lock_guard lock(mu_);  // info() reads file_ on the main thread (TSan, issue 9)
@@ -303,7 +165,25 @@ void Recorder::close_file(const std::string& error) {
       err = e.what();
     }
   }
+  if (!err.empty()) {
+    // What was written since the last flush may not be on the disk (a full disk keeps
+    // some rows and not others): the file goes back to what that flush made durable.
+    const RecorderFile& f = *file_;
+    const uint64_t frames = f.n_frames, samples = f.n_samples;
+    const std::string why = file_->cut_back_to_durable();
+    if (why.empty())
+      NF_LOG_WARN("recorder: %s cut back to its last flush: %llu of %llu frames, %llu of %llu force samples",
+                  f.f.path.c_str(), (unsigned long long)f.durable_frames, (unsigned long long)frames,
+                  (unsigned long long)f.durable_samples, (unsigned long long)samples);
+    else
+      NF_LOG_ERR("recorder: %s: %s (readers take the rows every dataset has)", f.f.path.c_str(), why.c_str());
+  }
   std::lock_guard lock(mu_);
+  if (!err.empty()) {
+    info_.frames = file_->n_frames;
+    info_.samples = file_->n_samples;
+    info_.events = file_->n_events;
+  }
   info_.dropped_samples = ring_.drops() - file_->ring_drops_at_start;
   info_.active = false;
   info_.last_error = err;
@@ -313,14 +193,20 @@ void Recorder::close_file(const std::string& error) {
   events_.clear();
 }
 
+void Recorder::drain_ring() {
+  ForceSample s;
+  while (ring_.pop(s)) history_.push_back(s);
+  while (!history_.empty() && history_.front().t_ns < history_.back().t_ns - kHistoryNs) history_.pop_front();
+}
+
 void Recorder::write_pending() {
-  File& f = *file_;
+  RecorderFile& f = *file_;
   // The frames offered so far first, then every sample in the ring: a frame is offered
   // after the estimator saw the samples covering its window, and the control thread puts
   // each sample in this ring before the estimator's, so those samples are in the ring
-  // now. Written forces first, so every recorded frame's window is in the file when the
-  // frame is (a crash between the two leaves samples without their frames, never frames
-  // without their samples).
+  // (or history_) now. Written forces first, so every recorded frame's window is in the
+  // file when the frame is (a crash between the two leaves samples without their frames,
+  // never frames without their samples).
   std::deque<Item> items;
   std::deque<std::pair<int64_t, std::string>> events;
   {
@@ -337,50 +223,13 @@ void Recorder::write_pending() {
       r.recycle(items);
     }
   } recycle_on_exit{*this, items};
-  f.t_buf.clear();
-  f.w_buf.clear();
-  ForceSample s;
-  while (ring_.pop(s)) {
-    if (s.t_ns <= f.last_t_ns) continue;  // /forces/t_ns is strictly increasing
-    f.last_t_ns = s.t_ns;
-    f.t_buf.push_back(s.t_ns);
-    f.w_buf.insert(f.w_buf.end(), s.w.begin(), s.w.end());
-  }
-  if (!f.t_buf.empty()) {
-    const hsize_t n = f.t_buf.size();
-    h5::write_rows(f.forces_t, H5T_NATIVE_INT64, f.n_samples, n, f.t_buf.data());
-    h5::write_rows(f.wrench, H5T_NATIVE_DOUBLE, f.n_samples, n, f.w_buf.data());
-    f.n_samples += n;
-  }
-  for (Item& it : items) {
-    const FrameResult& r = it.r;
-    if (!it.image.isContinuous()) it.image = it.image.clone();
-    const hsize_t i = f.n_frames;
-    h5::write_rows(f.images, f.image_type, i, 1, it.image.data);
-    const int64_t id = int64_t(r.frame_id), seq = int64_t(r.seq), pub = r.publish_t_ns,
-                  n = r.paired.n_samples, cov = r.paired.covered ? 1 : 0, flags = r.flags;
-    h5::write_rows(f.frame_id, H5T_NATIVE_INT64, i, 1, &id);
-    h5::write_rows(f.pair_w, H5T_NATIVE_DOUBLE, i, 1, r.paired.mean.w.data());
-    h5::write_rows(f.pair_n, H5T_NATIVE_INT64, i, 1, &n);
-    h5::write_rows(f.pair_cov, H5T_NATIVE_INT64, i, 1, &cov);
-    h5::write_rows(f.pred_seq, H5T_NATIVE_INT64, i, 1, &seq);
-    h5::write_rows(f.pred_pub, H5T_NATIVE_INT64, i, 1, &pub);
-    h5::write_rows(f.pred_f, H5T_NATIVE_DOUBLE, i, 1, r.force.data());
-    Eigen::Matrix<double, 3, 3, Eigen::RowMajor> c = r.cov;
-    h5::write_rows(f.pred_cov, H5T_NATIVE_DOUBLE, i, 1, c.data());
-    h5::write_rows(f.pred_q, H5T_NATIVE_DOUBLE, i, 1, &r.quality);
-    h5::write_rows(f.pred_flags, H5T_NATIVE_INT64, i, 1, &flags);
-    // t_ns last: a reader that sees the time sees the frame.
-    h5::write_rows(f.frame_t, H5T_NATIVE_INT64, i, 1, &r.frame_t_ns);
-    ++f.n_frames;
-  }
-  for (auto& [t, json] : events) {
-    char buf[kEventBytes] = {};
-    std::memcpy(buf, json.data(), std::min(json.size(), kEventBytes - 1));
-    h5::write_rows(f.ev_t, H5T_NATIVE_INT64, f.n_events, 1, &t);
-    h5::write_rows(f.ev_json, f.ev_type, f.n_events, 1, buf);
-    ++f.n_events;
-  }
+  drain_ring();
+  auto from = history_.end();  // the samples newer than the file's newest
+  while (from != history_.begin() && std::prev(from)->t_ns > f.last_t_ns) --from;
+  for (auto it = from; it != history_.end(); ++it) f.add_sample(*it);
+  f.write_samples();
+  for (Item& it : items) f.write_frame(it.r, it.image);
+  for (auto& [t, json] : events) f.write_event(t, json);
   std::lock_guard lock(mu_);
   info_.frames = f.n_frames;
   info_.samples = f.n_samples;
@@ -388,6 +237,7 @@ void Recorder::write_pending() {
 }
 
 void Recorder::run() {
+  H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);  // per thread: our messages replace libhdf5's
   for (;;) {
     std::deque<Command> cmds;
     {
@@ -403,7 +253,6 @@ void Recorder::run() {
           c.done(false, {{"code", "busy"}, {"message", "already recording to " + info().path}});
           continue;
         }
-        ring_.clear();  // the file starts with samples from now on
         pending_start_ = std::make_unique<Command>(std::move(c));
         recording_ = true;
       } else {
@@ -428,21 +277,24 @@ void Recorder::run() {
       }
     }
     if (pending_start_) {
-      cv::Mat first;
+      std::optional<Item> first;
       {
         std::lock_guard lock(mu_);
-        if (!frames_.empty()) first = frames_.front().image;
+        if (!frames_.empty()) first = Item{frames_.front().r, frames_.front().image};
       }
-      if (!first.empty()) {
+      if (first) {
         try {
-          if (pending_start_->append) open_append(*pending_start_, first);
-          else open_file(*pending_start_, first);
+          drain_ring();
+          open_file(*pending_start_, *first);
           {
             std::lock_guard lock(mu_);
             info_ = RecordingInfo{};
             info_.frames = file_->n_frames;
             info_.samples = file_->n_samples;
             info_.events = file_->n_events;
+            info_.flushed_frames = file_->durable_frames;
+            info_.flushed_samples = file_->durable_samples;
+            info_.flushed_events = file_->durable_events;
             info_.active = true;
             info_.path = file_->f.path;
             info_.started_t_ns = clock_.now_ns();
@@ -450,13 +302,13 @@ void Recorder::run() {
           NF_LOG_INFO("recorder: recording to %s", file_->f.path.c_str());
           pending_start_->done(true, info().to_json());
         } catch (const Error& e) {
+          // RecorderFile::create leaves nothing behind, and never touches a file it did
+          // not create (FileExists).
           {
             std::lock_guard lock(mu_);
             file_.reset();
           }
           recording_ = false;
-          std::error_code ec;
-          if (!pending_start_->append) std::filesystem::remove(pending_start_->path, ec);
           NF_LOG_ERR("recorder: %s", e.what());
           {
             std::lock_guard lock(mu_);
@@ -464,7 +316,8 @@ void Recorder::run() {
             events_.clear();
             info_.last_error = e.what();
           }
-          pending_start_->done(false, {{"code", "io_error"}, {"message", e.what()}});
+          const bool exists = dynamic_cast<const FileExists*>(&e) != nullptr;
+          pending_start_->done(false, {{"code", exists ? "exists" : "io_error"}, {"message", e.what()}});
         }
         pending_start_.reset();
       } else if (clock_.now_ns() - pending_start_->requested_ns > 2'000'000'000) {
@@ -489,9 +342,7 @@ void Recorder::run() {
         if (on_failure_) on_failure_(msg);
       }
     } else {
-      ForceSample s;
-      while (ring_.pop(s)) {
-      }
+      drain_ring();  // kept: the next recording's first frame may need them
     }
   }
   if (file_) close_file("");

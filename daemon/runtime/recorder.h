@@ -28,6 +28,8 @@
 
 namespace nf::rt {
 
+struct RecorderFile;  // recorder_file.h
+
 struct RecordingInfo {
   bool active = false;
   std::string path;
@@ -59,7 +61,10 @@ class Recorder {
   void stop();  // ends a recording in progress (flushed and closed)
 
   // Any thread. The file is created at the first frame after start (it needs the frame
-  // size); `done` is called then, or with an error if no frame comes within 2 s.
+  // size); `done` is called then, or with an error if no frame comes within 2 s. The file
+  // must not exist (error code "exists"): a recording never overwrites one. Its force rows
+  // start at the first frame's pairing window, which may begin before the request: the
+  // recorder keeps the last kHistoryNs of samples for that.
   // append: reopen an existing session file (e.g. one a killed daemon left, readable up to
   // its last flush) and add to its datasets; meta is then not rewritten.
   void request_start(const std::filesystem::path& file, nlohmann::json meta, Done done, bool append = false);
@@ -74,12 +79,13 @@ class Recorder {
 
   RecordingInfo info() const;
 
+  static constexpr int64_t kHistoryNs = 2'000'000'000;  // force samples kept while idle
+
   // Any thread (SIGHUP reload): flush_interval_ms now, deflate from the next recording.
   // session_dir and frame_queue are not taken from here.
   void set_tuning(int flush_interval_ms, int deflate);
 
  private:
-  struct File;
   struct Item {
     FrameResult r;
     cv::Mat image;
@@ -93,9 +99,9 @@ class Recorder {
     bool append = false;
   };
   void run();
-  void open_file(const Command& c, const cv::Mat& first);
-  void open_append(const Command& c, const cv::Mat& first);
+  void open_file(const Command& c, const Item& first);
   void close_file(const std::string& error);
+  void drain_ring();  // the ring into history_, trimmed to kHistoryNs
   void write_pending();
   void flush_file();  // throws nf::Error on failure
   void recycle(std::deque<Item>& items);  // their images back to spare_ (mu_ held)
@@ -119,7 +125,8 @@ class Recorder {
   RecordingInfo info_;
 
   // Recorder thread only.
-  std::unique_ptr<File> file_;
+  std::deque<ForceSample> history_;  // the newest samples, kHistoryNs of them
+  std::unique_ptr<RecorderFile> file_;
   std::unique_ptr<Command> pending_start_;
   int64_t last_flush_ns_ = 0;
 };

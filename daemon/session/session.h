@@ -50,6 +50,10 @@ struct Session {
   std::vector<ForceSample> forces;    // strictly increasing t_ns
   std::vector<Label> labels;          // empty when the session has none
   std::shared_ptr<const FrameStore> frames;
+  // What the reader worked around, one sentence each naming the file (e.g. a recording cut
+  // off by a full disk: only the frames every dataset has are read). Also printed to
+  // stderr as "warning: ..." when read.
+  std::vector<std::string> warnings;
 
   size_t frame_count() const { return frame_t_ns.size(); }
   std::string subject() const;  // meta["subject"] as a string, or "" when absent

@@ -1,7 +1,10 @@
 // The HDF5 session file (docs/session-format.md, "Session file").
 #include <unistd.h>
 
+#include <algorithm>
+#include <cstdio>
 #include <mutex>
+#include <utility>
 
 #include "daemon/session/session.h"
 #include "estimator/error.h"
@@ -24,10 +27,10 @@ std::mutex& h5_mutex() {
 
 class H5FrameStore final : public FrameStore {
  public:
-  H5FrameStore(h5::File f, int w, int h, int c, int bits)
-      : f_(std::move(f)), w_(w), h_(h), c_(c), bits_(bits) {
+  // n: the frames the session has (read_session_h5), never more than /frames/images has.
+  H5FrameStore(h5::File f, size_t n, int w, int h, int c, int bits)
+      : f_(std::move(f)), n_(n), w_(w), h_(h), c_(c), bits_(bits) {
     ds_ = h5::open_dataset(f_, "frames/images");
-    n_ = h5::dims(ds_)[0];
   }
   size_t size() const override { return n_; }
   cv::Mat read(size_t i) const override {
@@ -44,6 +47,32 @@ class H5FrameStore final : public FrameStore {
   size_t n_ = 0;
   int w_, h_, c_, bits_;
 };
+
+// The recorder's per-frame datasets besides /frames/t_ns and /frames/images (docs/daemon.md
+// "Recorded datasets"); a file without them (an import) has only those two.
+constexpr const char* kPerFrame[] = {"frames/frame_id",   "pairing/wrench",          "pairing/n_samples",
+                                     "pairing/covered",   "predictions/seq",         "predictions/publish_t_ns",
+                                     "predictions/force", "predictions/cov",         "predictions/quality",
+                                     "predictions/flags"};
+
+// The rows every dataset of a group has; a warning naming the file and every count when
+// they differ (what a recording cut off by a full disk or a crash leaves).
+size_t common_prefix(const std::string& file, const char* what, const std::vector<std::pair<std::string, size_t>>& rows,
+                     std::vector<std::string>& warnings) {
+  size_t n = rows.front().second;
+  for (const auto& r : rows) n = std::min(n, r.second);
+  bool differ = false;
+  for (const auto& r : rows) differ |= r.second != n;
+  if (!differ) return n;
+  std::string w = file + ": a cut-off recording: its datasets disagree on how many " + what + " it has (";
+  for (size_t i = 0; i < rows.size(); ++i) {
+    if (rows[i].second == n && rows[i].first != rows.front().first) continue;
+    w += (w.back() == '(' ? "" : ", ") + rows[i].first + " " + std::to_string(rows[i].second);
+  }
+  w += "); reading the first " + std::to_string(n) + ", which all of them have";
+  warnings.push_back(w);
+  return n;
+}
 
 }  // namespace
 
@@ -150,14 +179,21 @@ Session read_session_h5(const std::filesystem::path& file) {
                 std::to_string(s.depth_bits) + " bits; expected positive sizes, 1 or 3 channels, 8 or 16 bits");
   }
   s.frame_t_ns = h5::read_int_vector(frames, "t_ns");
+  size_t n_frames = s.frame_t_ns.size();
   {
     h5::Handle images = h5::open_dataset(frames, "images");
     const auto d = h5::dims(images);
-    if (d.size() != 4 || d[0] != s.frame_t_ns.size() || d[1] != hsize_t(s.height) ||
-        d[2] != hsize_t(s.width) || d[3] != hsize_t(s.channels)) {
-      throw Error(p + ": /frames/images has a shape that disagrees with /frames/t_ns and the "
-                      "frame attributes");
+    if (d.size() != 4 || d[1] != hsize_t(s.height) || d[2] != hsize_t(s.width) || d[3] != hsize_t(s.channels)) {
+      throw Error(p + ": /frames/images has a shape that disagrees with the frame attributes (expected frames of " +
+                  std::to_string(s.height) + "x" + std::to_string(s.width) + "x" + std::to_string(s.channels) + ")");
     }
+    // A recording cut off (full disk, crash) can leave one dataset of a frame longer than
+    // another: read the frames every per-frame dataset has, and say so.
+    std::vector<std::pair<std::string, size_t>> rows = {{"/frames/t_ns", n_frames}, {"/frames/images", size_t(d[0])}};
+    for (const char* k : kPerFrame)
+      if (h5::exists(f, k)) rows.emplace_back(std::string("/") + k, size_t(h5::dims(h5::open_dataset(f, k))[0]));
+    n_frames = common_prefix(p, "frames", rows, s.warnings);
+    s.frame_t_ns.resize(n_frames);
   }
   for (size_t i = 1; i < s.frame_t_ns.size(); ++i) {
     if (s.frame_t_ns[i] <= s.frame_t_ns[i - 1]) {
@@ -168,12 +204,14 @@ Session read_session_h5(const std::filesystem::path& file) {
   h5::Handle forces = h5::open_group(f, "forces");
   const auto t = h5::read_int_vector(forces, "t_ns");
   const Eigen::MatrixXd wr = h5::read_matrix(forces, "wrench");
-  if (wr.rows() != Eigen::Index(t.size()) || wr.cols() != 6) {
+  if (wr.cols() != 6) {
     throw Error(p + ": /forces/wrench is " + std::to_string(wr.rows()) + "x" + std::to_string(wr.cols()) +
                 ", expected " + std::to_string(t.size()) + "x6 to match /forces/t_ns");
   }
-  s.forces.resize(t.size());
-  for (size_t i = 0; i < t.size(); ++i) {
+  const size_t n_samples =
+      common_prefix(p, "force samples", {{"/forces/t_ns", t.size()}, {"/forces/wrench", size_t(wr.rows())}}, s.warnings);
+  s.forces.resize(n_samples);
+  for (size_t i = 0; i < n_samples; ++i) {
     s.forces[i].t_ns = t[i];
     for (int k = 0; k < 6; ++k) s.forces[i].w[size_t(k)] = wr(Eigen::Index(i), k);
     if (i > 0 && t[i] <= t[i - 1]) {
@@ -191,7 +229,8 @@ Session read_session_h5(const std::filesystem::path& file) {
     for (size_t i = 0; i < fr.size(); ++i) s.labels.push_back({fr[i], subj[i], dir[i]});
   }
   lock.unlock();
-  s.frames = std::make_shared<H5FrameStore>(std::move(f), s.width, s.height, s.channels, s.depth_bits);
+  s.frames = std::make_shared<H5FrameStore>(std::move(f), n_frames, s.width, s.height, s.channels, s.depth_bits);
+  for (const std::string& w : s.warnings) std::fprintf(stderr, "warning: %s\n", w.c_str());
   return s;
 }
 

@@ -89,5 +89,51 @@ TEST(SessionH5, ForeignOrDamagedFilesAreNamed) {
   EXPECT_FALSE(error_of(d.p / "t.h5").empty());
 }
 
+TEST(SessionH5, ACutOffRecordingReadsTheRowsEveryDatasetHasAndSaysSo) {
+  // Issue 15 item 2: a recording cut off by a full disk left /frames/images one row longer
+  // than /frames/t_ns (the row extended, its data never written: black) and was refused.
+  TempDir d("h5");
+  write_import_dir(d.p / "in", 6);
+  const Session a = open_session(d.p / "in");
+  const auto file = d.p / "cut.h5";
+  write_session_h5(a, file);
+  {
+    hid_t id = H5Fopen(file.c_str(), H5F_ACC_RDWR, H5P_DEFAULT);
+    ASSERT_GE(id, 0);
+    h5::Handle images = h5::open_dataset(id, "frames/images");
+    const cv::Mat black = cv::Mat::zeros(a.height, a.width, CV_8UC3);
+    h5::write_rows(images, H5T_NATIVE_UINT8, 6, 1, black.data);  // row 6: extended, no time
+    images.reset();
+    // One force time fewer than wrench rows, as a write cut between the two leaves.
+    std::vector<int64_t> t;
+    for (const auto& x : a.forces) t.push_back(x.t_ns);
+    t.pop_back();
+    H5Ldelete(id, "forces/t_ns", H5P_DEFAULT);
+    h5::Handle forces = h5::open_group(id, "forces");
+    h5::write_vector(forces, "t_ns", t);
+    forces.reset();
+    H5Fclose(id);
+  }
+  Session s;
+  ASSERT_EQ(testing::error_of([&] { s = open_session(file); }), "");
+  EXPECT_EQ(s.frame_t_ns, a.frame_t_ns);
+  ASSERT_EQ(s.frames->size(), 6u);
+  EXPECT_NE(testing::error_of([&] { (void)s.frames->read(6); }), "");  // never a row beyond the index
+  for (size_t i = 0; i < 6; ++i) EXPECT_EQ(cv::norm(s.frames->read(i), a.frames->read(i), cv::NORM_INF), 0.0) << i;
+  ASSERT_EQ(s.forces.size(), a.forces.size() - 1);
+  EXPECT_EQ(s.forces.back().t_ns, a.forces[a.forces.size() - 2].t_ns);
+  ASSERT_EQ(s.warnings.size(), 2u);
+  EXPECT_EQ(s.warnings[0], file.string() +
+                               ": a cut-off recording: its datasets disagree on how many frames it has "
+                               "(/frames/t_ns 6, /frames/images 7); reading the first 6, which all of them have");
+  const std::string nf = std::to_string(a.forces.size());
+  EXPECT_EQ(s.warnings[1], file.string() + ": a cut-off recording: its datasets disagree on how many force samples it "
+                                           "has (/forces/t_ns " + std::to_string(a.forces.size() - 1) +
+                                           ", /forces/wrench " + nf + "); reading the first " +
+                                           std::to_string(a.forces.size() - 1) + ", which all of them have");
+  // A whole file says nothing.
+  EXPECT_TRUE(open_session(d.p / "in").warnings.empty());
+}
+
 }  // namespace
 }  // namespace nf::session

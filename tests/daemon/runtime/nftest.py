@@ -50,6 +50,29 @@ def stop_process(p, timeout=15, what="the process"):
     return p.returncode
 
 
+def small_tmpfs_wrap(mount_dir, size="20m"):
+    """A command prefix that mounts a SIZE tmpfs on MOUNT_DIR in a private mount namespace
+    (a full disk without touching the machine's) and then execs its arguments; None when
+    this machine cannot (no unshare, or neither root nor user namespaces). As root
+    `unshare -m`, else `unshare -rm` (a user namespace where we are root). What the process
+    wrote there is visible to others as long as it runs, under in_namespace()."""
+    os.makedirs(mount_dir, exist_ok=True)
+    script = 'mount -t tmpfs -o size="$1" tmpfs "$2" && shift 2 && exec "$@"'
+    for flags in (["-m"], ["-rm"]) if os.geteuid() == 0 else (["-rm"],):
+        prefix = ["unshare", *flags, "--", "sh", "-c", script, "sh", size, mount_dir]
+        try:
+            if subprocess.run([*prefix, "true"], capture_output=True, timeout=30).returncode == 0:
+                return prefix
+        except (FileNotFoundError, subprocess.TimeoutExpired):
+            return None
+    return None
+
+
+def in_namespace(p, path):
+    """PATH as process P (alive) sees it, for any other process: /proc/PID/root/PATH."""
+    return f"/proc/{p.pid}/root" + os.path.abspath(path)
+
+
 class Client:
     """One connection to a data or control socket; reads the hello on connect. With
     keep_pending, messages read while waiting for a reply are kept in `pending`."""
@@ -107,12 +130,14 @@ class Client:
 class Daemon:
     """nailforced on CONFIG, its output in D/daemon<N>.log."""
 
-    def __init__(self, exe, d, config, env=None, log_name="daemon.log", preexec_fn=None):
+    def __init__(self, exe, d, config, env=None, log_name="daemon.log", preexec_fn=None, wrap=()):
         self.d = d
         e = dict(os.environ)
         e.update(env or {})
         self.log = open(os.path.join(d, log_name), "w+")
-        self.p = subprocess.Popen([exe, "--config", config], env=e, stderr=self.log, stdout=self.log,
+        # wrap: a command prefix that ends by exec'ing its arguments (small_tmpfs_wrap), so
+        # that self.p is still nailforced itself.
+        self.p = subprocess.Popen([*wrap, exe, "--config", config], env=e, stderr=self.log, stdout=self.log,
                                   preexec_fn=preexec_fn)
         self.run_dir = os.path.join(d, "run")
         self.data = os.path.join(self.run_dir, "data.sock")

@@ -488,6 +488,59 @@ print(n)
         self.assertEqual(c.request(cmd="record_stop")["code"], "not_recording")
         self.assertEqual(dm.stop(), 0)
 
+    def test_disk_full_leaves_a_file_our_tools_and_h5py_read(self):
+        # Issue 15 item 2: a 20 MB tmpfs as the session directory, recorded into until
+        # full. The file the failed recording leaves is readable up to its last flush by
+        # `nailforce validate` and by h5py: every per-frame dataset has the same length, the
+        # force datasets too, and no frame in it is black (a row extended but never written).
+        sess = os.path.join(self.d, "sessions")
+        wrap = nftest.small_tmpfs_wrap(sess, "20m")
+        if wrap is None:
+            self.skipTest("cannot mount a small tmpfs here (needs unshare -m or -rm, and mount)")
+        dm = Daemon.__new__(Daemon)
+        nftest.Daemon.__init__(dm, NAILFORCED, self.d, write_config(self.d), wrap=wrap)
+        self.daemons.append(dm)
+        dm.wait_streaming()
+        c = Client(dm.control)
+        c.request(cmd="subscribe", topics=["status"])
+        self.assertEqual(c.request(cmd="record_start", name="full")["type"], "reply")
+        t0 = time.time()
+        while True:
+            self.assertLess(time.time() - t0, 60, "recording never failed on a full disk")
+            m = c.next()
+            if m["type"] == "event" and m["event"] == "recording_failed":
+                break
+        st = c.request(cmd="status")["status"]["recording"]
+        self.assertGreater(st["flushed_frames"], 0, st)
+        path = nftest.in_namespace(dm.p, os.path.join(sess, "full.h5"))
+        r = self.cli("validate", MODEL, path, "--json")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        v = json.loads(r.stdout)
+        self.assertGreaterEqual(v["n_total"], st["flushed_frames"], (v, st))
+        py = "/usr/bin/python3" if os.path.exists("/usr/bin/python3") else sys.executable  # Debian's h5py
+        chk = subprocess.run([py, "-c", f"""
+import h5py, json
+f = h5py.File({path!r}, "r")
+n = f["frames/t_ns"].shape[0]
+for k in ["frames/images", "frames/frame_id", "pairing/wrench", "pairing/n_samples", "pairing/covered",
+          "predictions/seq", "predictions/publish_t_ns", "predictions/force", "predictions/cov",
+          "predictions/quality", "predictions/flags"]:
+    assert f[k].shape[0] == n, (k, f[k].shape, n)
+assert f["forces/wrench"].shape[0] == f["forces/t_ns"].shape[0]
+assert f["events/json"].shape[0] == f["events/t_ns"].shape[0]
+black = [i for i in range(n) if f["frames/images"][i].max() == 0]
+assert not black, ("black frames", black, n)
+t = f["frames/t_ns"][:]
+assert (t[1:] > t[:-1]).all() and t[0] > 0
+print(json.dumps({{"n": n, "samples": int(f["forces/t_ns"].shape[0])}}))
+"""], capture_output=True, text=True)
+        self.assertEqual(chk.returncode, 0, chk.stderr)
+        got = json.loads(chk.stdout)
+        self.assertEqual(got["n"], v["n_total"])
+        print(f"\nfull disk: {got['n']} frames readable ({st['flushed_frames']} flushed, "
+              f"{st['frames']} written), {got['samples']} force samples", file=sys.stderr)
+        self.assertEqual(dm.stop(), 0)
+
 
 class LiveLagTest(Base):
     """Issue 3: a lag model's live predictions are lag-compensated (001 §VIII) by the
