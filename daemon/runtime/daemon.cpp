@@ -28,6 +28,7 @@
 #include "daemon/runtime/model_slot.h"
 #include "daemon/runtime/preview.h"
 #include "daemon/runtime/recorder.h"
+#include "daemon/runtime/request_parse.h"
 #include "daemon/sim/plant_contact.h"
 #include "daemon/sim/sim_rig.h"
 #include "drivers/haptic/haptic_device.h"
@@ -118,13 +119,6 @@ Level parse_level(const std::string& s) {
   if (s == "warning") return Level::warning;
   if (s == "err") return Level::err;
   return Level::info;
-}
-
-bool valid_session_name(const std::string& n) {
-  if (n.empty() || n.size() > 200 || n[0] == '.') return false;
-  for (char ch : n)
-    if (!(std::isalnum(static_cast<unsigned char>(ch)) || ch == '-' || ch == '_' || ch == '.')) return false;
-  return true;
 }
 
 std::string compact_utc() {
@@ -779,10 +773,9 @@ void Daemon::Impl::command(const Request& r) {
   if (r.cmd == "record_start") {
     std::string name = "session-" + compact_utc() + ".h5";
     if (b.contains("name")) {
-      if (!b["name"].is_string() || !valid_session_name(b["name"]))
-        return bad("\"name\" must be a file name of letters, digits, '-', '_' and '.' (no '/', not starting with '.')");
-      name = b["name"];
-      if (name.size() < 3 || name.substr(name.size() - 3) != ".h5") name += ".h5";
+      const SessionName n = session_file_name(b["name"]);
+      if (!n.ok) return bad(n.message);
+      name = n.file;
     }
     nlohmann::json meta = nlohmann::json::object();
     if (b.contains("meta")) {
@@ -794,8 +787,13 @@ void Daemon::Impl::command(const Request& r) {
     if (rig) meta["subject"] = rig->subject().id;
     std::error_code ec;
     std::filesystem::create_directories(cfg.recorder.session_dir, ec);
+    if (ec)
+      return server->error(r.client, r.id, "io_error",
+                           cfg.recorder.session_dir.string() + ": cannot create the session directory: " + ec.message());
     const auto path = cfg.recorder.session_dir / name;
-    if (std::filesystem::exists(path)) return server->error(r.client, r.id, "exists", path.string() + " already exists");
+    if (std::filesystem::exists(path))
+      return server->error(r.client, r.id, "exists",
+                           path.string() + " already exists: a recording never overwrites a file (choose another name)");
     recorder->request_start(path, meta, done);
     return;
   }

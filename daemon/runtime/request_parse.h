@@ -9,6 +9,7 @@
 //  - parse_request: one line -> blank (ignored), a request (id, cmd, body), or an error
 //    with a protocol code and message. Never throws.
 //  - parse_topics: the "topics" parameter of subscribe / unsubscribe.
+//  - session_file_name: record_start's "name" -> the file name, or why it is refused.
 #include <cstddef>
 #include <string>
 #include <string_view>
@@ -57,10 +58,21 @@ ParsedRequest parse_request(std::string_view line);
 struct ParsedTopics {
   bool ok = false;
   bool predictions = false, status = false;  // which topics the request names
+  bool frames = false;                       // JPEG previews: only when named, never a default
   std::string message;                       // !ok: why (code "invalid_value")
 };
-// The "topics" member of a subscribe/unsubscribe body (absent: both topics).
+// The "topics" member of a subscribe/unsubscribe body (absent: predictions and status).
+// An error names every valid topic.
 ParsedTopics parse_topics(const nlohmann::json& body);
+
+struct SessionName {
+  bool ok = false;
+  std::string file;     // ok: the file name, ".h5" appended when missing
+  std::string message;  // !ok: why (code "invalid_value")
+};
+// record_start's "name": letters, digits, '-', '_' and '.', not starting with '-' or '.',
+// at most 255 bytes as a file name (NAME_MAX) with its ".h5".
+SessionName session_file_name(const nlohmann::json& name);
 
 template <class F>
 bool LineSplitter::feed(std::string_view chunk, size_t max_line_bytes, F&& on_event) {

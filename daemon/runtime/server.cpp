@@ -309,20 +309,12 @@ void Server::handle_line(Client& c, std::string_view line) {
   const std::string& cmd = p.cmd;
   if (cmd == "subscribe" || cmd == "unsubscribe") {
     const bool on = cmd == "subscribe";
-    // "frames" (JPEG previews for `nailforce view`) is only ever named, never a default:
-    // taken out here, the rest goes to parse_topics.
-    nlohmann::json tb = p.body;
-    bool frames = false;
-    if (tb.contains("topics") && tb["topics"].is_array()) {
-      auto& a = tb["topics"];
-      for (auto it = a.begin(); it != a.end();) it = *it == "frames" ? (frames = true, a.erase(it)) : it + 1;
-    }
-    const bool only_frames = frames && tb["topics"].empty();
-    const ParsedTopics t = only_frames ? ParsedTopics{true, false, false, ""} : parse_topics(tb);
+    // "frames" (JPEG previews for `nailforce view`) is only ever named, never a default.
+    const ParsedTopics t = parse_topics(p.body);
     if (!t.ok) return send_error(c, id, "invalid_value", t.message);
     if (t.predictions) c.sub_predictions = on;
     if (t.status) c.sub_status = on;
-    if (frames) c.sub_frames = on;
+    if (t.frames) c.sub_frames = on;
     return enqueue(c, make_line({{"type", "reply"}, {"id", id}, {"cmd", cmd}, {"ok", true},
                                  {"predictions", c.sub_predictions}, {"status", c.sub_status},
                                  {"frames", c.sub_frames}}));

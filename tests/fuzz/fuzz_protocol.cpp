@@ -69,7 +69,7 @@ void check_line(std::string_view line) {
   (void)r.body.dump();
   if (r.cmd == "subscribe" || r.cmd == "unsubscribe") {
     const nf::rt::ParsedTopics t = nf::rt::parse_topics(r.body);
-    check(t.ok ? (t.predictions || t.status) : !t.message.empty(), "topics: some topic, or a message");
+    check(t.ok ? (t.predictions || t.status || t.frames) : !t.message.empty(), "topics: some topic, or a message");
   }
 }
 

@@ -50,16 +50,18 @@ def stop_process(p, timeout=15, what="the process"):
     return p.returncode
 
 
-def small_tmpfs_wrap(mount_dir, size="20m"):
+def small_tmpfs_wrap(mount_dir, size="20m", options=""):
     """A command prefix that mounts a SIZE tmpfs on MOUNT_DIR in a private mount namespace
-    (a full disk without touching the machine's) and then execs its arguments; None when
-    this machine cannot (no unshare, or neither root nor user namespaces). As root
-    `unshare -m`, else `unshare -rm` (a user namespace where we are root). What the process
-    wrote there is visible to others as long as it runs, under in_namespace()."""
+    (a full disk without touching the machine's; OPTIONS "ro": a read-only directory, even
+    for root) and then execs its arguments; None when this machine cannot (no unshare, or
+    neither root nor user namespaces). As root `unshare -m`, else `unshare -rm` (a user
+    namespace where we are root). What the process wrote there is visible to others as long
+    as it runs, under in_namespace()."""
     os.makedirs(mount_dir, exist_ok=True)
-    script = 'mount -t tmpfs -o size="$1" tmpfs "$2" && shift 2 && exec "$@"'
+    script = 'mount -t tmpfs -o "$1" tmpfs "$2" && shift 2 && exec "$@"'
+    opts = f"size={size}" + (f",{options}" if options else "")
     for flags in (["-m"], ["-rm"]) if os.geteuid() == 0 else (["-rm"],):
-        prefix = ["unshare", *flags, "--", "sh", "-c", script, "sh", size, mount_dir]
+        prefix = ["unshare", *flags, "--", "sh", "-c", script, "sh", opts, mount_dir]
         try:
             if subprocess.run([*prefix, "true"], capture_output=True, timeout=30).returncode == 0:
                 return prefix

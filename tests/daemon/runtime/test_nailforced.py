@@ -377,16 +377,75 @@ print(n)
         self.assertIn("not running", r.stderr)
 
     def test_sigterm_while_recording_leaves_a_valid_file(self):
+        # SIGTERM (systemd's stop) and SIGINT (Ctrl-C on a daemon in a terminal) alike:
+        # the recording is flushed and closed, the daemon exits 0, the file is whole.
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            dm = self.start()
+            dm.wait_streaming()
+            c = Client(dm.control)
+            name = f"cut-{sig.name}"
+            self.assertEqual(c.request(cmd="record_start", name=name)["type"], "reply")
+            time.sleep(1.5)
+            dm.p.send_signal(sig)
+            self.assertEqual(dm.p.wait(15), 0, dm.logtext())
+            r = self.cli("validate", MODEL, os.path.join(self.d, "sessions", name + ".h5"), "--json")
+            self.assertEqual(r.returncode, 0, r.stderr)
+            self.assertNotIn("warning", r.stderr)
+            self.assertGreater(json.loads(r.stdout)["n"], 20)
+
+    def test_record_start_refusals_say_what_is_wrong_and_never_overwrite(self):
+        # Issue 15 item 9 and the hostile pass: a long name gets a length message, a name
+        # starting with '-' is refused, the topic error lists every topic, and an existing
+        # file is refused and left as it was.
         dm = self.start()
         dm.wait_streaming()
         c = Client(dm.control)
-        self.assertEqual(c.request(cmd="record_start", name="cut")["type"], "reply")
-        time.sleep(1.5)
-        dm.p.send_signal(signal.SIGTERM)
-        self.assertEqual(dm.p.wait(15), 0, dm.logtext())
-        r = self.cli("validate", MODEL, os.path.join(self.d, "sessions", "cut.h5"), "--json")
-        self.assertEqual(r.returncode, 0, r.stderr)
-        self.assertGreater(json.loads(r.stdout)["n"], 20)
+        sess = os.path.join(self.d, "sessions")
+        e = c.request(cmd="record_start", name="a" * 300)
+        self.assertEqual((e["type"], e["code"]), ("error", "invalid_value"), e)
+        self.assertEqual(e["message"], '"name" is 300 characters; at most 255 (a file name, ".h5" included)')
+        e = c.request(cmd="record_start", name="-rf")
+        self.assertEqual((e["type"], e["code"]), ("error", "invalid_value"), e)
+        self.assertIn("starts with '-'", e["message"])
+        e = c.request(cmd="subscribe", topics=["gossip"])
+        self.assertEqual(e["message"], 'unknown topic "gossip" (expected "predictions", "status" or "frames")')
+        r = c.request(cmd="subscribe", topics=["frames"])
+        self.assertEqual((r["frames"], r["predictions"]), (True, False), r)
+        os.makedirs(sess, exist_ok=True)
+        keep = os.path.join(sess, "keep.h5")
+        with open(keep, "wb") as f:
+            f.write(b"someone's data")
+        e = c.request(cmd="record_start", name="keep")
+        self.assertEqual((e["type"], e["code"]), ("error", "exists"), e)
+        self.assertEqual(e["message"], keep + " already exists: a recording never overwrites a file (choose another name)")
+        r = self.cli("record", "start", "--name", "keep.h5")
+        self.assertEqual(r.returncode, 1, r.stderr)
+        self.assertIn("already exists", r.stderr)
+        with open(keep, "rb") as f:
+            self.assertEqual(f.read(), b"someone's data")
+        self.assertEqual(sorted(os.listdir(sess)), ["keep.h5"])
+        self.assertEqual(c.request(cmd="status")["status"]["recording"]["active"], False)
+        self.assertEqual(dm.stop(), 0)
+
+    def test_read_only_session_directory_is_refused_with_the_reason(self):
+        sess = os.path.join(self.d, "sessions")
+        wrap = nftest.small_tmpfs_wrap(sess, "1m", "ro")
+        if wrap is None:
+            self.skipTest("cannot mount a tmpfs here (needs unshare -m or -rm, and mount)")
+        dm = Daemon.__new__(Daemon)
+        nftest.Daemon.__init__(dm, NAILFORCED, self.d, write_config(self.d), wrap=wrap)
+        self.daemons.append(dm)
+        dm.wait_streaming()
+        c = Client(dm.control)
+        e = c.request(cmd="record_start", name="ro")
+        self.assertEqual((e["type"], e["code"]), ("error", "io_error"), e)
+        self.assertEqual(e["message"], os.path.join(sess, "ro.h5") + ": cannot create: Read-only file system")
+        r = self.cli("record", "start", "--name", "ro2")
+        self.assertEqual(r.returncode, 1, r.stderr)
+        self.assertIn("Read-only file system", r.stderr)
+        st = c.request(cmd="status")["status"]
+        self.assertEqual((st["state"], st["recording"]["active"]), ("streaming", False), st)
+        self.assertEqual(dm.stop(), 0)
 
     def test_model_load_and_no_model(self):
         dm = self.start(model="")

@@ -5,6 +5,7 @@
 
 #include <chrono>
 #include <filesystem>
+#include <fstream>
 #include <future>
 #include <string>
 #include <thread>
@@ -144,6 +145,38 @@ TEST(Recorder, EveryFramesPairingWindowIsInTheFileTheFirstFramesToo) {
     // And no more than that window before it: one bracketing sample at most.
     EXPECT_GT(s.forces.front().t_ns, t_first - ps.half_window_ns - ps.max_gap_ns) << "recording " << k;
   }
+  rec.stop();
+}
+
+TEST(Recorder, NeverOverwritesAFileNorRemovesOneItDidNotMake) {
+  // The daemon refuses an existing name when the request arrives; a file that appears
+  // before the recorder creates its own (at the first frame) is refused too, and left as
+  // it was (before: truncated by H5Fcreate, or removed by the failure path).
+  TempDir dir;
+  ManualClock clock(100 * kSec);
+  SpscRing<ForceSample> ring(64);
+  RecorderConfig cfg;
+  Recorder rec(clock, ring, cfg, nullptr);
+  rec.start();
+  const fs::path file = dir.p / "precious.h5";
+  std::ofstream(file) << "a session someone already has";
+  Reply started;
+  rec.request_start(file, {}, started.done());
+  ASSERT_TRUE(wait_recording(rec));
+  FrameResult r;
+  r.seq = r.frame_id = 1;
+  r.frame_t_ns = clock.now_ns();
+  rec.offer_frame(r, cv::Mat(24, 32, CV_8UC3, cv::Scalar(1, 2, 3)));
+  const auto [ok, res] = started.get();
+  EXPECT_FALSE(ok);
+  EXPECT_EQ(res.value("code", ""), "exists") << res.dump();
+  EXPECT_EQ(res.value("message", ""), file.string() + " already exists: a recording never overwrites a file "
+                                                      "(choose another name)");
+  std::ifstream in(file);
+  std::string text;
+  std::getline(in, text);
+  EXPECT_EQ(text, "a session someone already has");
+  EXPECT_FALSE(rec.recording());
   rec.stop();
 }
 

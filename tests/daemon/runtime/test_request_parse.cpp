@@ -163,9 +163,57 @@ TEST(ParseTopics, DefaultBothListedOnesOrAnError) {
   EXPECT_TRUE(t.ok && !t.predictions && t.status);
   t = parse_topics(nlohmann::json::parse(R"({"topics":["gossip"]})"));
   EXPECT_FALSE(t.ok);
-  EXPECT_EQ(t.message, "unknown topic \"gossip\" (expected \"predictions\" or \"status\")");
   for (const char* bad : {R"({"topics":[]})", R"({"topics":"status"})", R"({"topics":["status", 3]})"})
     EXPECT_FALSE(parse_topics(nlohmann::json::parse(bad)).ok) << bad;
+}
+
+TEST(ParseTopics, FramesOnlyWhenNamedAndTheErrorListsEveryTopic) {
+  // Issue 15 item 9: the bad-topic error omitted "frames", a valid topic.
+  ParsedTopics t = parse_topics(nlohmann::json::parse(R"({"cmd":"subscribe"})"));
+  EXPECT_FALSE(t.frames);
+  t = parse_topics(nlohmann::json::parse(R"({"topics":["frames"]})"));
+  EXPECT_TRUE(t.ok && t.frames && !t.predictions && !t.status);
+  t = parse_topics(nlohmann::json::parse(R"({"topics":["frames","status"]})"));
+  EXPECT_TRUE(t.ok && t.frames && !t.predictions && t.status);
+  t = parse_topics(nlohmann::json::parse(R"({"topics":["gossip"]})"));
+  EXPECT_EQ(t.message, "unknown topic \"gossip\" (expected \"predictions\", \"status\" or \"frames\")");
+  t = parse_topics(nlohmann::json::parse(R"({"topics":[]})"));
+  EXPECT_EQ(t.message, "\"topics\" must be a non-empty array of \"predictions\", \"status\" or \"frames\"");
+}
+
+// ---------------------------------------------------------------- record_start name
+
+TEST(SessionFileName, ValidNamesGetTheirExtension) {
+  EXPECT_EQ(session_file_name("take1").file, "take1.h5");
+  EXPECT_EQ(session_file_name("take1.h5").file, "take1.h5");
+  EXPECT_EQ(session_file_name("P05_index-2026.12.13").file, "P05_index-2026.12.13.h5");
+  EXPECT_EQ(session_file_name("_x").file, "_x.h5");
+  EXPECT_EQ(session_file_name(std::string(252, 'a')).file, std::string(252, 'a') + ".h5");  // 255 with it
+  EXPECT_EQ(session_file_name(std::string(252, 'a') + ".h5").file.size(), 255u);
+}
+
+TEST(SessionFileName, EachRefusalSaysWhatIsWrong) {
+  // Issue 15 item 9: a 255+ character name got the character-set message, and a name
+  // starting with '-' ("-rf.h5") was accepted.
+  auto msg = [](const nlohmann::json& n) {
+    const SessionName r = session_file_name(n);
+    EXPECT_FALSE(r.ok) << n.dump();
+    return r.message;
+  };
+  EXPECT_EQ(msg(std::string(300, 'a')), "\"name\" is 300 characters; at most 255 (a file name, \".h5\" included)");
+  EXPECT_EQ(msg(std::string(253, 'a')),
+            "\"name\" is 253 characters, 256 with the \".h5\" added; at most 255 (a file name, \".h5\" included)");
+  EXPECT_EQ(msg(std::string(253, 'a') + ".h5"),
+            "\"name\" is 256 characters; at most 255 (a file name, \".h5\" included)");
+  EXPECT_EQ(msg("-rf.h5"),
+            "\"name\" starts with '-', which commands would take for an option; start with a letter, digit or '_'");
+  EXPECT_EQ(msg(".hidden"), "\"name\" starts with '.' (a hidden file); start with a letter, digit or '_'");
+  EXPECT_EQ(msg("a/b"), "\"name\" has '/' at position 1; expected a file name of letters, digits, '-', '_' and '.' "
+                        "(no '/': the file goes in the session directory)");
+  EXPECT_EQ(msg("caf\xc3\xa9"), "\"name\" has byte 0xc3 at position 3; expected a file name of letters, digits, "
+                                "'-', '_' and '.'");
+  EXPECT_EQ(msg(""), "\"name\" is empty; expected a file name of letters, digits, '-', '_' and '.'");
+  EXPECT_EQ(msg(42), "\"name\" must be a string: a file name of letters, digits, '-', '_' and '.'");
 }
 
 }  // namespace
