@@ -20,6 +20,7 @@ add_library(nf_runtime
   file_probe.cpp
   recorder.cpp
   recorder_file.cpp
+  output_files.cpp
   event_loop.cpp
   server.cpp
   memory_lock.cpp

@@ -16,6 +16,7 @@
 #include "daemon/offline/report.h"
 #include "daemon/runtime/file_probe.h"
 #include "daemon/runtime/log.h"
+#include "daemon/runtime/output_files.h"
 #include "daemon/session/session.h"
 #include "daemon/sim/plant_contact.h"
 #include "drivers/haptic/settings.h"
@@ -136,15 +137,12 @@ TrajectorySettings trajectory_from_json(const nlohmann::json& j) {
 
 nlohmann::json vec(const Eigen::Vector3d& v) { return {v[0], v[1], v[2]}; }
 
-void write_json_atomic(const fs::path& p, const nlohmann::json& j) {
-  const fs::path tmp = p.string() + ".tmp";
-  {
-    std::ofstream o(tmp);
-    o << j.dump(2) << "\n";
-    if (!o) throw Error(tmp.string() + ": cannot write");
-  }
-  fs::rename(tmp, p);
-}
+// Whole or not at all: a full disk keeps the previous state (output_files.h).
+void write_json_atomic(const fs::path& p, const nlohmann::json& j) { write_text_atomically(p, j.dump(2) + "\n"); }
+
+// What a run writes beside its session directory's other files: <stem> + each of these.
+const std::vector<std::string> kRunOutputs = {".h5", ".calib.json", ".calib.json.tmp", ".ticks.csv", ".model.h5",
+                                              ".report"};
 
 bool valid_subject(const std::string& s) {
   if (s.empty() || s.size() > 64) return false;
@@ -322,6 +320,8 @@ nlohmann::json Calibrator::start(const nlohmann::json& b) {
                              b.contains("fz_max") || b.contains("fs_max") || b.contains("hold_s") ||
                              b.contains("ramp_s") || b.contains("validation_points") || b.contains("order") ||
                              b.contains("seed");
+  // Before anything moves: the session, state, tick log, model and report go here.
+  if (const std::string why = output_dir_problem(env_.session_dir); !why.empty()) throw CalError{"io_error", why};
   if (resume) {
     if (has_traj_opts) throw bad("\"resume\": the trajectory is the interrupted run's; give no trajectory options");
     // The newest unfinished run state in the session directory (of this subject, if given).
@@ -404,10 +404,12 @@ nlohmann::json Calibrator::start(const nlohmann::json& b) {
       throw bad(e.what());
     }
     run->traj = t;
-    const std::string stem = "calib-" + run->subject + "-" + compact_utc_now();
+    // The run's outputs never replace a file: a stem with any of them taken gets "-2", ...
+    const std::string base = "calib-" + run->subject + "-" + compact_utc_now();
+    const std::string stem = free_stem(env_.session_dir, base, kRunOutputs);
+    if (stem.empty()) throw CalError{"exists", (env_.session_dir / base).string() + "*: every name for the run is taken"};
     run->session = env_.session_dir / (stem + ".h5");
     run->state_file = env_.session_dir / (stem + ".calib.json");
-    if (fs::exists(run->session)) throw CalError{"exists", run->session.string() + " already exists"};
   }
   int breaks_every = cfg_.break_every;
   double break_s = cfg_.break_s;
@@ -715,6 +717,7 @@ void Calibrator::worker(std::shared_ptr<Run> run) {
 
     // ---- fly: drain the ticks until the device has landed ----
     std::ofstream log(r.tick_log, std::ios::app);
+    if (!log) NF_LOG_WARN("calibrate %s: %s: cannot write the tick log", r.subject.c_str(), r.tick_log.c_str());
     if (log.tellp() == 0)
       log << "t_ns,phase,index,sp_phase,fd_x,fd_y,fd_z,u_x,u_y,u_z,fm_x,fm_y,fm_z,ft_x,ft_y,ft_z,supervisor,engaged\n";
     CalTick tk;
@@ -754,7 +757,7 @@ void Calibrator::worker(std::shared_ptr<Run> run) {
     // Camera watch: the run needs its frames; a camera that stops delivering stops the run.
     uint64_t frames_seen = env_.frames_processed();
     int64_t frames_changed_t = clock.now_ns();
-    std::string camera_lost;
+    std::string lost;  // why the run stopped itself: camera lost, recording lost
     while (!landed) {
       bool any = false;
       // The landing tick is pushed before the state leaves running: seen now, it is in the ring.
@@ -838,15 +841,24 @@ void Calibrator::worker(std::shared_ptr<Run> run) {
       if (const uint64_t fp = env_.frames_processed(); fp != frames_seen) {
         frames_seen = fp;
         frames_changed_t = now;
-      } else if (cfg_.camera_timeout_ms > 0 && camera_lost.empty() && !latched_seen &&
+      } else if (cfg_.camera_timeout_ms > 0 && lost.empty() && !latched_seen &&
                  double(now - frames_changed_t) > 1e6 * cfg_.camera_timeout_ms) {
         char d[200];
         std::snprintf(d, sizeof d, "camera lost: no frame for %.0f ms during %s setpoint %d", 1e-6 * double(now - frames_changed_t),
                       to_string(cur_phase), cur_index);
-        camera_lost = d;
+        lost = d;
         NF_LOG_WARN("calibrate %s: %s; stopping the run", r.subject.c_str(), d);
-        env_.event(now, {{"event", "calib_camera_lost"}, {"text", camera_lost}});
+        env_.event(now, {{"event", "calib_camera_lost"}, {"text", lost}});
         path_.request_stop();
+      }
+      // Recording watch: a run whose session stopped recording (disk full) is wasted.
+      if (lost.empty() && !latched_seen && env_.recording_lost) {
+        if (std::string why = env_.recording_lost(); !why.empty()) {
+          lost = "recording stopped: " + why;
+          recording = false;  // the recorder closed the file (cut back to its last flush)
+          NF_LOG_WARN("calibrate %s: %s; stopping the run", r.subject.c_str(), lost.c_str());
+          path_.request_stop();
+        }
       }
       if (!landed && not_running) {  // landed, its tick lost to a full ring
         landed = true;
@@ -854,6 +866,7 @@ void Calibrator::worker(std::shared_ptr<Run> run) {
       }
     }
     log.flush();
+    if (!log) NF_LOG_WARN("calibrate %s: %s: the tick log is incomplete (disk full?)", r.subject.c_str(), r.tick_log.c_str());
 
     if (latched_seen) {
       nlohmann::json tr = nlohmann::json::array();
@@ -883,11 +896,11 @@ void Calibrator::worker(std::shared_ptr<Run> run) {
     if (env_.contact) env_.contact->use_plant(false, clock.now_ns());
 
     if (latched_seen) {
-      const std::string why = camera_lost.empty()
+      const std::string why = lost.empty()
                                   ? std::string(haptic::to_string(path_.reason())) + ": " + path_.reason_text()
-                                  : camera_lost + " (force ramped to zero, device landed)";
+                                  : lost + " (force ramped to zero, device landed)";
       set([&] { r.error = why; });
-      stage("stopped", why + (path_.reason() == haptic::StopReason::operator_stop && camera_lost.empty()
+      stage("stopped", why + (path_.reason() == haptic::StopReason::operator_stop && lost.empty()
                                   ? ""
                                   : "; `nailforce calibrate clear`, then `nailforce calibrate --resume`"));
       return;

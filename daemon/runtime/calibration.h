@@ -81,6 +81,8 @@ struct CalibrationEnv {
   std::function<void(const std::filesystem::path&, const nlohmann::json& meta, bool append,
                      std::function<void(bool, const nlohmann::json&)>)> record_start;
   std::function<void(std::function<void(bool, const nlohmann::json&)>)> record_stop;
+  // "" while the run's recording goes on; else why the recorder stopped it (disk full).
+  std::function<std::string()> recording_lost;
   std::function<void(int64_t, const nlohmann::json&)> event;     // to the session's /events
   std::function<void(const nlohmann::json&)> broadcast;          // a status-topic message
   std::function<std::string(const std::filesystem::path&)> load_model;  // returns the model id; throws

@@ -26,6 +26,7 @@
 #include "daemon/runtime/main_queue.h"
 #include "daemon/runtime/memory_lock.h"
 #include "daemon/runtime/model_slot.h"
+#include "daemon/runtime/output_files.h"
 #include "daemon/runtime/preview.h"
 #include "daemon/runtime/recorder.h"
 #include "daemon/runtime/request_parse.h"
@@ -369,6 +370,11 @@ void Daemon::Impl::setup_calibration() {
   };
   env.record_stop = [this](std::function<void(bool, const nlohmann::json&)> done) {
     recorder->request_stop([done](bool ok, const nlohmann::json& r) { done(ok, r); });
+  };
+  env.recording_lost = [this]() -> std::string {
+    if (recorder->recording()) return "";
+    const std::string e = recorder->info().last_error;
+    return e.empty() ? "the recording ended" : e;
   };
   env.event = [this](int64_t t, const nlohmann::json& e) { recorder->event(t, e); };
   env.broadcast = [this](const nlohmann::json& j) {
@@ -771,7 +777,9 @@ void Daemon::Impl::command(const Request& r) {
     });
   };
   if (r.cmd == "record_start") {
-    std::string name = "session-" + compact_utc() + ".h5";
+    // A name the daemon makes up never collides ("-2", ...); a name given that exists is
+    // refused below.
+    std::string name = free_stem(cfg.recorder.session_dir, "session-" + compact_utc(), {".h5"}) + ".h5";
     if (b.contains("name")) {
       const SessionName n = session_file_name(b["name"]);
       if (!n.ok) return bad(n.message);

@@ -40,3 +40,15 @@ foreach(t test_coarse_run_end_to_end_model_live_and_predictions_track_truth
             $<TARGET_FILE:nailforce> ${CMAKE_SOURCE_DIR} CalibrateTest.${t})
   set_tests_properties(nailforced_calibrate_${t} PROPERTIES TIMEOUT 120 RUN_SERIAL ON)
 endforeach()
+# Issue 15: what a calibration run writes, on a read-only or full session directory, with
+# names taken, Ctrl-C and SIGTERM (docs/cli.md "Writing files", calibrate).
+foreach(t test_read_only_session_dir_is_refused_before_anything_moves
+          test_full_disk_mid_run_stops_safely_and_leaves_a_readable_session
+          test_a_run_never_replaces_files_its_name_would_take
+          test_ctrl_c_on_the_cli_stops_safely_and_exits_130
+          test_sigterm_to_the_daemon_mid_run_lands_and_leaves_a_resumable_run)
+  add_test(NAME nailforced_calibrate_files_${t}
+    COMMAND python3 ${CMAKE_CURRENT_SOURCE_DIR}/runtime/test_calibrate.py $<TARGET_FILE:nailforced>
+            $<TARGET_FILE:nailforce> ${CMAKE_SOURCE_DIR} CalibrateFilesTest.${t})
+  set_tests_properties(nailforced_calibrate_files_${t} PROPERTIES TIMEOUT 150 RUN_SERIAL ON SKIP_RETURN_CODE 77)
+endforeach()

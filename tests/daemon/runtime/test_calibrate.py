@@ -73,11 +73,12 @@ class Base(unittest.TestCase):
         errs = getattr(res, "errors", None) or getattr(getattr(res, "result", None), "errors", [])
         return any(e[1] for e in errs) if errs else False
 
-    def start(self, extra=""):
+    def start(self, extra="", wrap=()):
+        # wrap: nftest.small_tmpfs_wrap's prefix (a full or read-only session directory).
         cfg = write_config(self.d, extra)
         log = os.path.join(self.d, f"daemon{len(self.procs)}.log")
         self.logs.append(log)
-        p = subprocess.Popen([NAILFORCED, "--config", cfg], stdout=open(log, "w"), stderr=subprocess.STDOUT)
+        p = subprocess.Popen([*wrap, NAILFORCED, "--config", cfg], stdout=open(log, "w"), stderr=subprocess.STDOUT)
         self.procs.append(p)
         self.data = os.path.join(self.d, "run", "data.sock")
         self.control = os.path.join(self.d, "run", "control.sock")
@@ -444,6 +445,121 @@ print(len(t), starts[1]["done"])
         r = self.cli("calibrate", "--subject", "S00", "--mu", "1.5")
         self.assertEqual(r.returncode, 1, r.stderr)
         self.assertIn("supervisor", r.stderr)
+
+
+# The session file as h5py reads it: every per-frame dataset as long as /frames/t_ns, the
+# force datasets alike, no black frame. Prints the frame count.
+H5_CONSISTENT = """
+import h5py, sys
+f = h5py.File(sys.argv[1], "r")
+n = f["frames/t_ns"].shape[0]
+for k in ["frames/images", "frames/frame_id", "pairing/wrench", "pairing/covered", "predictions/force",
+          "predictions/flags"]:
+    assert f[k].shape[0] == n, (k, f[k].shape, n)
+assert f["forces/wrench"].shape[0] == f["forces/t_ns"].shape[0]
+assert f["events/json"].shape[0] == f["events/t_ns"].shape[0]
+assert all(f["frames/images"][i].max() > 0 for i in range(n)), "a black frame"
+print(n)
+"""
+
+
+class CalibrateFilesTest(Base):
+    """Issue 15's hostile pass on what a calibration run writes (docs/cli.md "Writing
+    files", calibrate): a read-only or full session directory, names already taken,
+    Ctrl-C on the CLI and SIGTERM to the daemon."""
+
+    def test_read_only_session_dir_is_refused_before_anything_moves(self):
+        sess = os.path.join(self.d, "sessions")
+        wrap = nftest.small_tmpfs_wrap(sess, "1m", "ro")
+        if wrap is None:
+            self.skipTest("cannot mount a tmpfs here (needs unshare -m or -rm, and mount)")
+        self.start(wrap=wrap)
+        c = Client(self.control)
+        e = c.request(cmd="calibrate_start", subject="S00", df=2, hold_s=0.5, validation_points=6)
+        self.assertEqual((e["type"], e["code"]), ("error", "io_error"), e)
+        self.assertEqual(e["message"], sess + ": cannot write files there: Read-only file system")
+        c.close()
+        r = self.cli("calibrate", "--subject", "S00", *COARSE)
+        self.assertEqual(r.returncode, 1, r.stderr + r.stdout)
+        self.assertIn("Read-only file system", r.stderr)
+        st = self.cal_status()
+        self.assertEqual(st["state"], "idle", st)  # no precheck, no tare, nothing engaged
+
+    def test_full_disk_mid_run_stops_safely_and_leaves_a_readable_session(self):
+        sess = os.path.join(self.d, "sessions")
+        wrap = nftest.small_tmpfs_wrap(sess, "16m")
+        if wrap is None:
+            self.skipTest("cannot mount a tmpfs here (needs unshare -m or -rm, and mount)")
+        p = self.start(wrap=wrap)
+        r = self.cli("calibrate", "--subject", "S00", *COARSE, timeout=150)
+        self.assertEqual(r.returncode, 1, r.stderr + r.stdout)
+        st = self.cal_status()
+        self.assertEqual(st["state"], "stopped", st)
+        self.assertIn("recording stopped", st["error"])
+        self.assertIn("disk full", st["error"])
+        self.assertIn("--resume", st["message"])
+        self.assert_safe_stop(st, "operator_stop")
+        self.assertIn("recording stopped", r.stderr + r.stdout)
+        print(f"\nfull disk mid-run: {st['error']}", file=sys.stderr)
+        chk = subprocess.run([PY, "-c", H5_CONSISTENT, nftest.in_namespace(p, st["session"])],
+                             capture_output=True, text=True)
+        self.assertEqual(chk.returncode, 0, chk.stderr)
+        self.assertGreater(int(chk.stdout), 10)
+        with open(nftest.in_namespace(p, st["session"][:-3] + ".calib.json")) as f:
+            self.assertFalse(json.load(f)["completed"])  # whole JSON: resumable once there is room
+
+    def test_a_run_never_replaces_files_its_name_would_take(self):
+        self.start()
+        sess = os.path.join(self.d, "sessions")
+        os.makedirs(sess, exist_ok=True)
+        now = time.time()
+        planted = []
+        for dt in range(-2, 60):  # every name the run could get in the next minute: taken
+            stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(now + dt))
+            planted.append(os.path.join(sess, f"calib-S00-{stamp}.model.h5"))
+            with open(planted[-1], "w") as f:
+                f.write("an older model")
+        self.start_run()
+        st = self.cal_status()
+        session = st["session"]
+        self.assertRegex(os.path.basename(session), r"^calib-S00-\d{8}T\d{6}Z-2\.h5$")
+        self.assertIn(session[:-5] + ".model.h5", planted)
+        self.cli("calibrate", "stop")
+        self.wait_finished()
+        for p in planted:
+            with open(p) as f:
+                self.assertEqual(f.read(), "an older model", p)
+
+    def test_ctrl_c_on_the_cli_stops_safely_and_exits_130(self):
+        self.start()
+        cli = subprocess.Popen([NAILFORCE, "calibrate", "--subject", "S00", *COARSE, "--runtime-dir",
+                                os.path.join(self.d, "run")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.procs.append(cli)
+        self.wait_running(3)
+        cli.send_signal(signal.SIGINT)
+        out, err = cli.communicate(timeout=60)
+        self.assertEqual(cli.returncode, 130, err + out)
+        self.assertIn("interrupted: stopping the run safely", err)
+        st = self.cal_status()
+        self.assertEqual(st["state"], "stopped", st)
+        self.assert_safe_stop(st, "operator_stop")
+        chk = subprocess.run([PY, "-c", H5_CONSISTENT, st["session"]], capture_output=True, text=True)
+        self.assertEqual(chk.returncode, 0, chk.stderr)
+
+    def test_sigterm_to_the_daemon_mid_run_lands_and_leaves_a_resumable_run(self):
+        p = self.start()
+        self.start_run()
+        st = self.wait_running(5)
+        p.send_signal(signal.SIGTERM)
+        self.assertEqual(p.wait(30), 0)
+        chk = subprocess.run([PY, "-c", H5_CONSISTENT, st["session"]], capture_output=True, text=True)
+        self.assertEqual(chk.returncode, 0, chk.stderr)
+        with open(st["session"][:-3] + ".calib.json") as f:
+            state = json.load(f)
+        self.assertFalse(state["completed"])
+        self.assertGreaterEqual(state["done"]["calibration"], 4)
+        leftovers = [n for n in os.listdir(os.path.dirname(st["session"])) if ".tmp" in n]
+        self.assertEqual(leftovers, [])
 
 
 if __name__ == "__main__":
