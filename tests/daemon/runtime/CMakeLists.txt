@@ -50,7 +50,7 @@ set_tests_properties(nailforced_unit_verify PROPERTIES SKIP_RETURN_CODE 77 TIMEO
 
 # The runtime's hand-offs and pipeline logic, on a ManualClock where time matters.
 nf_add_gtest(test_daemon_runtime
-  SOURCES test_handoffs.cpp test_pipeline.cpp test_recorder.cpp
+  SOURCES test_handoffs.cpp test_pipeline.cpp test_recorder.cpp test_output_files.cpp
   LIBS nf_runtime)
 
 # The socket protocol's framing and request validation (daemon/runtime/request_parse.h).
