@@ -752,7 +752,14 @@ void Calibrator::worker(std::shared_ptr<Run> run) {
         if (cur_phase == CalPhase::calibration) r.cal_done = cur_index + 1;
         else r.val_done = cur_index + 1;
       });
-      persist(false);
+      // Mid-flight the state is a resume hint (resume takes the smaller of it and the
+      // session's setpoint events): a write that fails (disk full; the previous state
+      // stays whole) must not abort the flight. The recording watch below stops the run.
+      try {
+        persist(false);
+      } catch (const Error& e) {
+        NF_LOG_WARN("calibrate %s: run state not saved: %s", r.subject.c_str(), e.what());
+      }
     };
     // Camera watch: the run needs its frames; a camera that stops delivering stops the run.
     uint64_t frames_seen = env_.frames_processed();
