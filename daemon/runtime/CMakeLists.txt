@@ -19,6 +19,8 @@ add_library(nf_runtime
   model_slot.cpp
   file_probe.cpp
   recorder.cpp
+  recorder_file.cpp
+  output_files.cpp
   event_loop.cpp
   server.cpp
   memory_lock.cpp

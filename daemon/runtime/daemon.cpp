@@ -26,8 +26,10 @@
 #include "daemon/runtime/main_queue.h"
 #include "daemon/runtime/memory_lock.h"
 #include "daemon/runtime/model_slot.h"
+#include "daemon/runtime/output_files.h"
 #include "daemon/runtime/preview.h"
 #include "daemon/runtime/recorder.h"
+#include "daemon/runtime/request_parse.h"
 #include "daemon/sim/plant_contact.h"
 #include "daemon/sim/sim_rig.h"
 #include "drivers/haptic/haptic_device.h"
@@ -118,13 +120,6 @@ Level parse_level(const std::string& s) {
   if (s == "warning") return Level::warning;
   if (s == "err") return Level::err;
   return Level::info;
-}
-
-bool valid_session_name(const std::string& n) {
-  if (n.empty() || n.size() > 200 || n[0] == '.') return false;
-  for (char ch : n)
-    if (!(std::isalnum(static_cast<unsigned char>(ch)) || ch == '-' || ch == '_' || ch == '.')) return false;
-  return true;
 }
 
 std::string compact_utc() {
@@ -379,6 +374,11 @@ void Daemon::Impl::setup_calibration() {
   };
   env.record_stop = [this](std::function<void(bool, const nlohmann::json&)> done) {
     recorder->request_stop([done](bool ok, const nlohmann::json& r) { done(ok, r); });
+  };
+  env.recording_lost = [this]() -> std::string {
+    if (recorder->recording()) return "";
+    const std::string e = recorder->info().last_error;
+    return e.empty() ? "the recording ended" : e;
   };
   env.event = [this](int64_t t, const nlohmann::json& e) { recorder->event(t, e); };
   env.broadcast = [this](const nlohmann::json& j) {
@@ -781,12 +781,13 @@ void Daemon::Impl::command(const Request& r) {
     });
   };
   if (r.cmd == "record_start") {
-    std::string name = "session-" + compact_utc() + ".h5";
+    // A name the daemon makes up never collides ("-2", ...); a name given that exists is
+    // refused below.
+    std::string name = free_stem(cfg.recorder.session_dir, "session-" + compact_utc(), {".h5"}) + ".h5";
     if (b.contains("name")) {
-      if (!b["name"].is_string() || !valid_session_name(b["name"]))
-        return bad("\"name\" must be a file name of letters, digits, '-', '_' and '.' (no '/', not starting with '.')");
-      name = b["name"];
-      if (name.size() < 3 || name.substr(name.size() - 3) != ".h5") name += ".h5";
+      const SessionName n = session_file_name(b["name"]);
+      if (!n.ok) return bad(n.message);
+      name = n.file;
     }
     nlohmann::json meta = nlohmann::json::object();
     if (b.contains("meta")) {
@@ -798,8 +799,13 @@ void Daemon::Impl::command(const Request& r) {
     if (rig) meta["subject"] = rig->subject().id;
     std::error_code ec;
     std::filesystem::create_directories(cfg.recorder.session_dir, ec);
+    if (ec)
+      return server->error(r.client, r.id, "io_error",
+                           cfg.recorder.session_dir.string() + ": cannot create the session directory: " + ec.message());
     const auto path = cfg.recorder.session_dir / name;
-    if (std::filesystem::exists(path)) return server->error(r.client, r.id, "exists", path.string() + " already exists");
+    if (std::filesystem::exists(path))
+      return server->error(r.client, r.id, "exists",
+                           path.string() + " already exists: a recording never overwrites a file (choose another name)");
     recorder->request_start(path, meta, done);
     return;
   }

@@ -474,16 +474,75 @@ print(n)
         self.assertIn("not running", r.stderr)
 
     def test_sigterm_while_recording_leaves_a_valid_file(self):
+        # SIGTERM (systemd's stop) and SIGINT (Ctrl-C on a daemon in a terminal) alike:
+        # the recording is flushed and closed, the daemon exits 0, the file is whole.
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            dm = self.start()
+            dm.wait_streaming()
+            c = Client(dm.control)
+            name = f"cut-{sig.name}"
+            self.assertEqual(c.request(cmd="record_start", name=name)["type"], "reply")
+            time.sleep(1.5)
+            dm.p.send_signal(sig)
+            self.assertEqual(dm.p.wait(15), 0, dm.logtext())
+            r = self.cli("validate", MODEL, os.path.join(self.d, "sessions", name + ".h5"), "--json")
+            self.assertEqual(r.returncode, 0, r.stderr)
+            self.assertNotIn("warning", r.stderr)
+            self.assertGreater(json.loads(r.stdout)["n"], 20)
+
+    def test_record_start_refusals_say_what_is_wrong_and_never_overwrite(self):
+        # Issue 15 item 9 and the hostile pass: a long name gets a length message, a name
+        # starting with '-' is refused, the topic error lists every topic, and an existing
+        # file is refused and left as it was.
         dm = self.start()
         dm.wait_streaming()
         c = Client(dm.control)
-        self.assertEqual(c.request(cmd="record_start", name="cut")["type"], "reply")
-        time.sleep(1.5)
-        dm.p.send_signal(signal.SIGTERM)
-        self.assertEqual(dm.p.wait(15), 0, dm.logtext())
-        r = self.cli("validate", MODEL, os.path.join(self.d, "sessions", "cut.h5"), "--json")
-        self.assertEqual(r.returncode, 0, r.stderr)
-        self.assertGreater(json.loads(r.stdout)["n"], 20)
+        sess = os.path.join(self.d, "sessions")
+        e = c.request(cmd="record_start", name="a" * 300)
+        self.assertEqual((e["type"], e["code"]), ("error", "invalid_value"), e)
+        self.assertEqual(e["message"], '"name" is 300 characters; at most 255 (a file name, ".h5" included)')
+        e = c.request(cmd="record_start", name="-rf")
+        self.assertEqual((e["type"], e["code"]), ("error", "invalid_value"), e)
+        self.assertIn("starts with '-'", e["message"])
+        e = c.request(cmd="subscribe", topics=["gossip"])
+        self.assertEqual(e["message"], 'unknown topic "gossip" (expected "predictions", "status" or "frames")')
+        r = c.request(cmd="subscribe", topics=["frames"])
+        self.assertEqual((r["frames"], r["predictions"]), (True, False), r)
+        os.makedirs(sess, exist_ok=True)
+        keep = os.path.join(sess, "keep.h5")
+        with open(keep, "wb") as f:
+            f.write(b"someone's data")
+        e = c.request(cmd="record_start", name="keep")
+        self.assertEqual((e["type"], e["code"]), ("error", "exists"), e)
+        self.assertEqual(e["message"], keep + " already exists: a recording never overwrites a file (choose another name)")
+        r = self.cli("record", "start", "--name", "keep.h5")
+        self.assertEqual(r.returncode, 1, r.stderr)
+        self.assertIn("already exists", r.stderr)
+        with open(keep, "rb") as f:
+            self.assertEqual(f.read(), b"someone's data")
+        self.assertEqual(sorted(os.listdir(sess)), ["keep.h5"])
+        self.assertEqual(c.request(cmd="status")["status"]["recording"]["active"], False)
+        self.assertEqual(dm.stop(), 0)
+
+    def test_read_only_session_directory_is_refused_with_the_reason(self):
+        sess = os.path.join(self.d, "sessions")
+        wrap = nftest.small_tmpfs_wrap(sess, "1m", "ro")
+        if wrap is None:
+            self.skipTest("cannot mount a tmpfs here (needs unshare -m or -rm, and mount)")
+        dm = Daemon.__new__(Daemon)
+        nftest.Daemon.__init__(dm, NAILFORCED, self.d, write_config(self.d), wrap=wrap)
+        self.daemons.append(dm)
+        dm.wait_streaming()
+        c = Client(dm.control)
+        e = c.request(cmd="record_start", name="ro")
+        self.assertEqual((e["type"], e["code"]), ("error", "io_error"), e)
+        self.assertEqual(e["message"], os.path.join(sess, "ro.h5") + ": cannot create: Read-only file system")
+        r = self.cli("record", "start", "--name", "ro2")
+        self.assertEqual(r.returncode, 1, r.stderr)
+        self.assertIn("Read-only file system", r.stderr)
+        st = c.request(cmd="status")["status"]
+        self.assertEqual((st["state"], st["recording"]["active"]), ("streaming", False), st)
+        self.assertEqual(dm.stop(), 0)
 
     def test_model_load_and_no_model(self):
         dm = self.start(model="")
@@ -583,6 +642,59 @@ print(n)
         self.assertFalse(st["recording"]["active"])
         self.assertIn("disk full", st["recording"]["last_error"])
         self.assertEqual(c.request(cmd="record_stop")["code"], "not_recording")
+        self.assertEqual(dm.stop(), 0)
+
+    def test_disk_full_leaves_a_file_our_tools_and_h5py_read(self):
+        # Issue 15 item 2: a 20 MB tmpfs as the session directory, recorded into until
+        # full. The file the failed recording leaves is readable up to its last flush by
+        # `nailforce validate` and by h5py: every per-frame dataset has the same length, the
+        # force datasets too, and no frame in it is black (a row extended but never written).
+        sess = os.path.join(self.d, "sessions")
+        wrap = nftest.small_tmpfs_wrap(sess, "20m")
+        if wrap is None:
+            self.skipTest("cannot mount a small tmpfs here (needs unshare -m or -rm, and mount)")
+        dm = Daemon.__new__(Daemon)
+        nftest.Daemon.__init__(dm, NAILFORCED, self.d, write_config(self.d), wrap=wrap)
+        self.daemons.append(dm)
+        dm.wait_streaming()
+        c = Client(dm.control)
+        c.request(cmd="subscribe", topics=["status"])
+        self.assertEqual(c.request(cmd="record_start", name="full")["type"], "reply")
+        t0 = time.time()
+        while True:
+            self.assertLess(time.time() - t0, 60, "recording never failed on a full disk")
+            m = c.next()
+            if m["type"] == "event" and m["event"] == "recording_failed":
+                break
+        st = c.request(cmd="status")["status"]["recording"]
+        self.assertGreater(st["flushed_frames"], 0, st)
+        path = nftest.in_namespace(dm.p, os.path.join(sess, "full.h5"))
+        r = self.cli("validate", MODEL, path, "--json")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        v = json.loads(r.stdout)
+        self.assertGreaterEqual(v["n_total"], st["flushed_frames"], (v, st))
+        py = "/usr/bin/python3" if os.path.exists("/usr/bin/python3") else sys.executable  # Debian's h5py
+        chk = subprocess.run([py, "-c", f"""
+import h5py, json
+f = h5py.File({path!r}, "r")
+n = f["frames/t_ns"].shape[0]
+for k in ["frames/images", "frames/frame_id", "pairing/wrench", "pairing/n_samples", "pairing/covered",
+          "predictions/seq", "predictions/publish_t_ns", "predictions/force", "predictions/cov",
+          "predictions/quality", "predictions/flags"]:
+    assert f[k].shape[0] == n, (k, f[k].shape, n)
+assert f["forces/wrench"].shape[0] == f["forces/t_ns"].shape[0]
+assert f["events/json"].shape[0] == f["events/t_ns"].shape[0]
+black = [i for i in range(n) if f["frames/images"][i].max() == 0]
+assert not black, ("black frames", black, n)
+t = f["frames/t_ns"][:]
+assert (t[1:] > t[:-1]).all() and t[0] > 0
+print(json.dumps({{"n": n, "samples": int(f["forces/t_ns"].shape[0])}}))
+"""], capture_output=True, text=True)
+        self.assertEqual(chk.returncode, 0, chk.stderr)
+        got = json.loads(chk.stdout)
+        self.assertEqual(got["n"], v["n_total"])
+        print(f"\nfull disk: {got['n']} frames readable ({st['flushed_frames']} flushed, "
+              f"{st['frames']} written), {got['samples']} force samples", file=sys.stderr)
         self.assertEqual(dm.stop(), 0)
 
 
