@@ -20,8 +20,13 @@ add_library(nf_offline
 target_include_directories(nf_offline PUBLIC ${NF_INCLUDE_ROOT})
 target_link_libraries(nf_offline PUBLIC nf_session nf_estimator Threads::Threads PRIVATE nf_warnings)
 
+# The one client of the daemon's sockets (daemon/client/), for cli/ and view/.
+add_library(nf_client client/connection.cpp)
+target_include_directories(nf_client PUBLIC ${NF_INCLUDE_ROOT})
+target_link_libraries(nf_client PUBLIC nlohmann_json::nlohmann_json PRIVATE nf_warnings)
+
 add_executable(nailforce cli/main.cpp cli/atlas_commands.cpp)
-target_link_libraries(nailforce PRIVATE nf_offline nf_direction CLI11::CLI11 nf_warnings)
+target_link_libraries(nailforce PRIVATE nf_offline nf_direction nf_client CLI11::CLI11 nf_warnings)
 add_subdirectory(runtime)
 
 # Issue 8: the calibration run (haptic path on the control thread, the orchestrator) and the

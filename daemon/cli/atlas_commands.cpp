@@ -13,7 +13,7 @@
 #include <sstream>
 #include <thread>
 
-#include "daemon/cli/connection.h"
+#include "daemon/client/connection.h"
 #include "daemon/cli/progress.h"
 #include "daemon/offline/plot.h"
 #include "daemon/session/session.h"
@@ -26,6 +26,10 @@
 #include "nailforce/version.h"
 
 namespace nf::cli {
+
+using client::Connection;
+using client::Failure;
+using client::default_runtime_dir;
 
 namespace {
 

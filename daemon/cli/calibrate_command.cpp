@@ -14,9 +14,14 @@
 
 #include <nlohmann/json.hpp>
 
-#include "daemon/cli/connection.h"
+#include "daemon/client/connection.h"
 
 namespace nf::cli {
+
+using client::Connection;
+using client::Failure;
+using client::default_runtime_dir;
+using client::kExitFailed;
 
 namespace {
 

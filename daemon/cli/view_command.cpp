@@ -3,10 +3,12 @@
 #include <filesystem>
 #include <iostream>
 
-#include "daemon/cli/connection.h"
+#include "daemon/client/connection.h"
 #include "daemon/view/view_server.h"
 
 namespace nf::cli {
+
+using client::default_runtime_dir;
 
 struct ViewCommand::Impl {
   CLI::App* cmd = nullptr;

@@ -12,7 +12,7 @@ file(CONFIGURE OUTPUT ${CMAKE_CURRENT_BINARY_DIR}/view_page.cpp
 
 add_library(nf_view view_server.cpp ${CMAKE_CURRENT_BINARY_DIR}/view_page.cpp)
 target_include_directories(nf_view PUBLIC ${NF_INCLUDE_ROOT})
-target_link_libraries(nf_view PUBLIC nlohmann_json::nlohmann_json Threads::Threads PRIVATE PkgConfig::HTTPLIB nf_warnings)
+target_link_libraries(nf_view PUBLIC nlohmann_json::nlohmann_json nf_client Threads::Threads PRIVATE PkgConfig::HTTPLIB nf_warnings)
 
 target_sources(nailforce PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/../cli/view_command.cpp)
 target_link_libraries(nailforce PRIVATE nf_view)

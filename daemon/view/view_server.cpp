@@ -25,7 +25,7 @@
 #include <httplib.h>
 #include <nlohmann/json.hpp>
 
-#include "daemon/cli/connection.h"
+#include "daemon/client/connection.h"
 
 namespace nf::view {
 
@@ -185,22 +185,14 @@ void handle_daemon_line(Hub& hub, const std::string& line) {
   hub.cv.notify_all();
 }
 
+// The client's connect, with its refusal as text (the page shows it) instead of a throw.
 int connect_unix(const std::string& path, std::string& why) {
-  sockaddr_un a{};
-  a.sun_family = AF_UNIX;
-  if (path.size() >= sizeof a.sun_path) return why = path + ": path too long", -1;
-  std::memcpy(a.sun_path, path.c_str(), path.size() + 1);
-  const int fd = socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
-  if (fd < 0) return why = std::string("socket: ") + std::strerror(errno), -1;
-  if (connect(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) < 0) {
-    const int e = errno;
-    ::close(fd);
-    why = path + ": " + std::strerror(e);
-    if (e == ENOENT || e == ECONNREFUSED) why = "nailforced is not running (nothing listening at " + path + ")";
-    if (e == EACCES || e == EPERM) why = "access denied to " + path + " (the socket's group grants access)";
+  try {
+    return client::connect_unix(path);
+  } catch (const client::Failure& f) {
+    why = f.message;
     return -1;
   }
-  return fd;
 }
 
 // The data-socket reader: (re)connects every second, subscribes to everything, feeds the hub.
@@ -484,11 +476,11 @@ int run(const Options& o, std::ostream& out, std::ostream& err) {
           if (body.contains(k)) r[k] = body[k];
       }
       try {
-        cli::Connection c(control.path);
+        client::Connection c(control.path);
         const json rep = c.request(r, 15000);
         return reply_json(res, 200, rep);
-      } catch (const cli::Failure& f) {
-        if (f.rc == cli::kExitDenied || f.rc == cli::kExitNotRunning)
+      } catch (const client::Failure& f) {
+        if (f.rc == client::kExitDenied || f.rc == client::kExitNotRunning)
           return reply_json(res, 403, {{"error", "read_only"}, {"message", f.message}});
         return reply_json(res, 409, {{"error", "refused"}, {"message", f.message}});
       }

@@ -152,22 +152,14 @@ bool AtiCanSensor::send_frame(const ati_can::CanFrame& f) noexcept {
 int AtiCanSensor::receive(ati_can::CanFrame& f, int64_t& t_ns) noexcept {
   for (;;) {
     can_frame c{};
-    alignas(cmsghdr) char ctrl[CMSG_SPACE(sizeof(timeval))];
-    iovec iov{&c, sizeof c};
-    msghdr msg{};
-    msg.msg_iov = &iov;
-    msg.msg_iovlen = 1;
-    msg.msg_control = ctrl;
-    msg.msg_controllen = sizeof ctrl;
-    const ssize_t n = recvmsg(fd_, &msg, MSG_DONTWAIT);
-    if (n < 0) {
-      if (errno == EAGAIN || errno == EWOULDBLOCK) return 0;
-      if (errno == EINTR) continue;
+    Received r;
+    const RecvStatus st = recv_stamped(fd_, &c, sizeof c, r);
+    if (st == RecvStatus::again) return 0;
+    if (st == RecvStatus::error) {
       count_io_error();
       return -1;
     }
-    const int64_t mono = monotonic_now_ns();
-    if (n != static_cast<ssize_t>(sizeof c) || (c.can_id & CAN_ERR_FLAG)) {
+    if (r.size != sizeof c || (c.can_id & CAN_ERR_FLAG)) {
       count_bad_frame();
       continue;
     }
@@ -176,14 +168,7 @@ int AtiCanSensor::receive(ati_can::CanFrame& f, int64_t& t_ns) noexcept {
     f.id = c.can_id & (f.extended ? CAN_EFF_MASK : CAN_SFF_MASK);
     f.len = c.len > 8 ? 8 : c.len;
     std::memcpy(f.data.data(), c.data, 8);
-    t_ns = mono;
-    for (cmsghdr* m = CMSG_FIRSTHDR(&msg); m; m = CMSG_NXTHDR(&msg, m)) {
-      if (m->cmsg_level == SOL_SOCKET && m->cmsg_type == SCM_TIMESTAMP) {
-        timeval tv{};
-        std::memcpy(&tv, CMSG_DATA(m), sizeof tv);
-        t_ns = stamps_.map(int64_t{tv.tv_sec} * 1'000'000'000 + int64_t{tv.tv_usec} * 1000, mono);
-      }
-    }
+    t_ns = r.has_kernel_stamp ? stamps_.map(r.kernel_real_ns, r.mono_ns) : r.mono_ns;
     return 1;
   }
 }

@@ -165,37 +165,21 @@ bool NetFtSensor::tare_in_device() noexcept {
 int NetFtSensor::receive(netft::Record& rec, int64_t& t_ns, bool& kernel) noexcept {
   for (;;) {
     uint8_t buf[netft::kRecordSize + 1];  // one more: longer datagrams are refused, not truncated
-    alignas(cmsghdr) char ctrl[CMSG_SPACE(sizeof(timespec))];
-    iovec iov{buf, sizeof buf};
-    msghdr msg{};
-    msg.msg_iov = &iov;
-    msg.msg_iovlen = 1;
-    msg.msg_control = ctrl;
-    msg.msg_controllen = sizeof ctrl;
-    const ssize_t n = recvmsg(fd_, &msg, MSG_DONTWAIT);
-    if (n < 0) {
-      if (errno == EAGAIN || errno == EWOULDBLOCK) return 0;
-      if (errno == EINTR) continue;
+    Received r;
+    const RecvStatus st = recv_stamped(fd_, buf, sizeof buf, r);
+    if (st == RecvStatus::again) return 0;
+    if (st == RecvStatus::error) {
       count_io_error();  // e.g. ECONNREFUSED: nothing listens at the device address
       return -1;
     }
-    const int64_t mono = monotonic_now_ns();
-    const auto r = netft::decode_record(buf, static_cast<size_t>(n));
-    if (!r || (msg.msg_flags & MSG_TRUNC)) {
+    const auto d = netft::decode_record(buf, r.size);
+    if (!d || r.truncated) {
       count_bad_frame();
       continue;
     }
-    rec = *r;
-    t_ns = mono;
-    kernel = false;
-    for (cmsghdr* c = CMSG_FIRSTHDR(&msg); c; c = CMSG_NXTHDR(&msg, c)) {
-      if (c->cmsg_level == SOL_SOCKET && c->cmsg_type == SCM_TIMESTAMPNS) {
-        timespec ts{};
-        std::memcpy(&ts, CMSG_DATA(c), sizeof ts);
-        t_ns = stamps_.map(int64_t{ts.tv_sec} * 1'000'000'000 + ts.tv_nsec, mono);
-        kernel = true;
-      }
-    }
+    rec = *d;
+    kernel = r.has_kernel_stamp;
+    t_ns = kernel ? stamps_.map(r.kernel_real_ns, r.mono_ns) : r.mono_ns;
     return 1;
   }
 }

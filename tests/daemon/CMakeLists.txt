@@ -1,3 +1,4 @@
+add_subdirectory(client)
 nf_add_gtest(test_session
   SOURCES test_csv.cpp test_import_dir.cpp test_session_h5.cpp
   LIBS nf_session)
