@@ -36,10 +36,14 @@ configure_file(cmake/version.h.in ${CMAKE_BINARY_DIR}/generated/nailforce/versio
 # Every target includes from the repository root: #include "estimator/linear_model.h".
 set(NF_INCLUDE_ROOT ${CMAKE_SOURCE_DIR} ${CMAKE_BINARY_DIR}/generated)
 
+# Lowest layer first (docs/architecture.md; scripts/check-layers holds the includes to it).
+add_subdirectory(common)
+add_subdirectory(session)
 add_subdirectory(estimator)
+add_subdirectory(drivers)
+add_subdirectory(control)
 add_subdirectory(tools/phantom)
 add_subdirectory(daemon)
-add_subdirectory(drivers)
 add_subdirectory(tests)
 add_subdirectory(bench)
 add_subdirectory(systemd)

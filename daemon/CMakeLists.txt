@@ -1,14 +1,3 @@
-# Session data: import directories and HDF5 session files (docs/session-format.md).
-add_library(nf_session
-  session/session.cpp
-  session/csv.cpp
-  session/image_io.cpp
-  session/import_dir.cpp
-  session/session_h5.cpp
-)
-target_include_directories(nf_session PUBLIC ${NF_INCLUDE_ROOT})
-target_link_libraries(nf_session PUBLIC nf_estimator PRIVATE nf_warnings)
-
 # The offline pipeline shared by the CLI's import / fit / validate / predict / report.
 add_library(nf_offline
   offline/pipeline.cpp
@@ -33,7 +22,7 @@ add_subdirectory(runtime)
 # sim rig's plant-backed contact force; `nailforce calibrate`.
 target_sources(nf_sim_rig PRIVATE sim/plant_contact.cpp)
 target_sources(nf_runtime PRIVATE runtime/haptic_path.cpp runtime/calibration.cpp)
-target_link_libraries(nf_runtime PUBLIC nf_haptic nf_offline)
+target_link_libraries(nf_runtime PUBLIC nf_control nf_offline)
 target_sources(nailforce PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/cli/calibrate_command.cpp)
 
 # Issue 10: `nailforce view` (docs/view.md).

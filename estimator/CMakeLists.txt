@@ -1,4 +1,5 @@
-# The estimator: pure functions of their inputs (no threads, no device I/O).
+# The estimator: pure functions of their inputs (no threads, no device I/O): every fit and
+# predictor, the methods and `auto` (fit.h), model and atlas files.
 add_library(nf_estimator
   pairing.cpp
   registration.cpp
@@ -7,12 +8,12 @@ add_library(nf_estimator
   linear_model.cpp
   dynamics.cpp
   model_selection.cpp
-  h5.cpp
   model_file.cpp
   poly_model.cpp
+  fit.cpp
 )
-target_include_directories(nf_estimator PUBLIC ${NF_INCLUDE_ROOT} ${HDF5_INCLUDE_DIRS})
+target_include_directories(nf_estimator PUBLIC ${NF_INCLUDE_ROOT})
 target_link_libraries(nf_estimator
-  PUBLIC Eigen3::Eigen ${OpenCV_LIBS} ${HDF5_C_LIBRARIES} nlohmann_json::nlohmann_json
+  PUBLIC nf_common nf_session Eigen3::Eigen ${OpenCV_LIBS} nlohmann_json::nlohmann_json
   PRIVATE nf_warnings)
 add_subdirectory(direction)

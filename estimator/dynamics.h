@@ -24,7 +24,7 @@
 
 #include <Eigen/Core>
 
-#include "estimator/force.h"
+#include "common/force.h"
 
 namespace nf {
 

@@ -8,7 +8,7 @@
 
 #include <Eigen/Dense>
 
-#include "estimator/error.h"
+#include "common/error.h"
 #include "estimator/poly_model.h"
 
 namespace nf {

@@ -41,7 +41,7 @@
 #include <Eigen/Core>
 #include <Eigen/Cholesky>
 
-#include "estimator/force.h"
+#include "common/force.h"
 #include "estimator/response_curve.h"
 #include "estimator/saturation.h"
 

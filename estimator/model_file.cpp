@@ -2,21 +2,12 @@
 
 #include <ctime>
 
-#include "estimator/error.h"
-#include "estimator/h5.h"
+#include "common/error.h"
+#include "common/h5.h"
 #include "estimator/poly_model.h"
 #include "nailforce/version.h"
 
 namespace nf {
-
-std::string utc_timestamp() {
-  std::time_t t = std::time(nullptr);
-  std::tm tm{};
-  gmtime_r(&t, &tm);
-  char buf[32];
-  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%SZ", &tm);
-  return buf;
-}
 
 void write_model(const ModelFile& mf, const std::filesystem::path& path) {
   h5::write_atomically(path, [&](h5::File& f) {

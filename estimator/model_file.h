@@ -7,6 +7,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "common/time.h"
 #include "estimator/dynamics.h"
 #include "estimator/linear_model.h"
 #include "estimator/registration.h"
@@ -38,8 +39,5 @@ void write_model(const ModelFile& m, const std::filesystem::path& path);
 // Throws nf::Error naming the file and field: not HDF5, not a model file, a format
 // version this build does not read, matrices whose sizes disagree with the resolution.
 ModelFile read_model(const std::filesystem::path& path);
-
-// "2026-12-13T06:44:05Z"
-std::string utc_timestamp();
 
 }  // namespace nf

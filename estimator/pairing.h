@@ -4,7 +4,7 @@
 #include <cstdint>
 #include <span>
 
-#include "estimator/force.h"
+#include "common/force.h"
 
 namespace nf {
 

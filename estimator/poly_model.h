@@ -22,7 +22,7 @@
 // (JᵀR⁻¹J)⁻¹ when W = R⁻¹ (the linear model's C R Cᵀ at J = B).
 #include <Eigen/Core>
 
-#include "estimator/force.h"
+#include "common/force.h"
 #include "estimator/linear_model.h"
 
 namespace nf {

@@ -7,7 +7,7 @@
 
 #include <opencv2/imgproc.hpp>
 
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf {
 

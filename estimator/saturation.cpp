@@ -5,7 +5,7 @@
 
 #include <Eigen/Dense>
 
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf {
 

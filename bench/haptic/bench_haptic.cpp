@@ -13,7 +13,7 @@
 
 #include <benchmark/benchmark.h>
 
-#include "drivers/haptic/sim_loop.h"
+#include "control/sim_loop.h"
 
 namespace nf::haptic {
 namespace {

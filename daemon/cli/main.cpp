@@ -19,8 +19,8 @@
 #include "daemon/cli/progress.h"
 #include "daemon/offline/pipeline.h"
 #include "daemon/offline/report.h"
-#include "daemon/session/session.h"
-#include "estimator/error.h"
+#include "session/session.h"
+#include "common/error.h"
 #include "estimator/model_file.h"
 #include "nailforce/version.h"
 

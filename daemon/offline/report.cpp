@@ -8,7 +8,7 @@
 
 #include "daemon/offline/plot.h"
 #include "daemon/offline/tracking.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::offline {
 

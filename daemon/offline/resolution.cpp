@@ -6,7 +6,7 @@
 #include <sstream>
 
 #include "daemon/offline/plot.h"
-#include "estimator/error.h"
+#include "common/error.h"
 #include "estimator/linear_model.h"
 
 namespace nf::offline {

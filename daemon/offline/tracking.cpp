@@ -8,7 +8,7 @@
 #include <limits>
 
 #include "daemon/offline/plot.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::offline {
 

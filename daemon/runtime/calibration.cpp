@@ -16,11 +16,11 @@
 #include "daemon/offline/report.h"
 #include "daemon/runtime/file_probe.h"
 #include "daemon/runtime/log.h"
-#include "daemon/session/session.h"
+#include "session/session.h"
 #include "daemon/sim/plant_contact.h"
 #include "drivers/haptic/settings.h"
-#include "estimator/error.h"
-#include "estimator/h5.h"
+#include "common/error.h"
+#include "common/h5.h"
 #include "estimator/model_file.h"
 
 namespace nf::rt {

@@ -22,11 +22,11 @@
 #include <toml++/toml.h>
 
 #include "daemon/runtime/haptic_path.h"
-#include "drivers/clock.h"
-#include "drivers/haptic/controller.h"
+#include "common/clock.h"
+#include "control/controller.h"
 #include "drivers/haptic/estop.h"
-#include "drivers/haptic/supervisor.h"
-#include "drivers/haptic/trajectory.h"
+#include "control/safety/supervisor.h"
+#include "control/trajectory.h"
 
 namespace nf::sim {
 class SwitchedContact;

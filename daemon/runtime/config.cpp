@@ -5,7 +5,7 @@
 #include <cstdlib>
 
 #include "drivers/force/settings.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::rt {
 

@@ -17,7 +17,7 @@
 #include "daemon/runtime/config.h"
 #include "daemon/runtime/haptic_path.h"
 #include "daemon/runtime/spsc_ring.h"
-#include "drivers/clock.h"
+#include "common/clock.h"
 #include "drivers/force/force_sensor.h"
 
 namespace nf::rt {

@@ -35,7 +35,7 @@
 #include "drivers/camera/camera.h"
 #include "drivers/force/force_sensor.h"
 #include "estimator/direction/atlas_file.h"
-#include "estimator/error.h"
+#include "common/error.h"
 #include "nailforce/version.h"
 
 namespace nf::rt {

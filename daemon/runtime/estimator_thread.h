@@ -22,7 +22,7 @@
 #include "daemon/runtime/model_slot.h"
 #include "daemon/runtime/spsc_ring.h"
 #include "drivers/camera/frame.h"
-#include "drivers/clock.h"
+#include "common/clock.h"
 #include "estimator/dynamics.h"
 #include "estimator/registration.h"
 #include "estimator/direction/classifier.h"

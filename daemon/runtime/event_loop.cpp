@@ -6,7 +6,7 @@
 #include <cstring>
 #include <string>
 
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::rt {
 

@@ -15,7 +15,7 @@
 
 #include "daemon/runtime/calibration.h"
 #include "estimator/direction/atlas_file.h"
-#include "estimator/error.h"
+#include "common/error.h"
 #include "estimator/model_file.h"
 
 extern char** environ;

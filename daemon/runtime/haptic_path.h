@@ -23,13 +23,13 @@
 #include <Eigen/Core>
 
 #include "daemon/runtime/spsc_ring.h"
-#include "drivers/haptic/controller.h"
+#include "control/controller.h"
 #include "drivers/haptic/estop.h"
 #include "drivers/haptic/haptic_device.h"
 #include "drivers/haptic/sim_device.h"
-#include "drivers/haptic/supervisor.h"
-#include "drivers/haptic/trajectory.h"
-#include "estimator/force.h"
+#include "control/safety/supervisor.h"
+#include "control/trajectory.h"
+#include "common/force.h"
 
 namespace nf::sim {
 class ContactHistory;

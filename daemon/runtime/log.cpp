@@ -9,7 +9,7 @@
 #include <string>
 #include <unordered_map>
 
-#include "drivers/clock.h"
+#include "common/clock.h"
 
 namespace nf::rt {
 

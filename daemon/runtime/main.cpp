@@ -10,7 +10,7 @@
 #include "daemon/runtime/daemon.h"
 #include "daemon/runtime/file_probe.h"
 #include "daemon/runtime/log.h"
-#include "estimator/error.h"
+#include "common/error.h"
 #include "nailforce/version.h"
 
 namespace {

@@ -9,7 +9,7 @@
 #include <mutex>
 #include <vector>
 
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::rt {
 

@@ -7,8 +7,8 @@
 #include <cstring>
 
 #include "daemon/runtime/log.h"
-#include "estimator/error.h"
-#include "estimator/h5.h"
+#include "common/error.h"
+#include "common/h5.h"
 #include "estimator/model_file.h"
 #include "nailforce/version.h"
 

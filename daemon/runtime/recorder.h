@@ -24,7 +24,7 @@
 #include "daemon/runtime/config.h"
 #include "daemon/runtime/frame_result.h"
 #include "daemon/runtime/spsc_ring.h"
-#include "drivers/clock.h"
+#include "common/clock.h"
 
 namespace nf::rt {
 

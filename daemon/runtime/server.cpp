@@ -11,7 +11,7 @@
 
 #include "daemon/runtime/log.h"
 #include "daemon/runtime/request_parse.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::rt {
 

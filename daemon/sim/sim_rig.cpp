@@ -5,7 +5,7 @@
 #include <opencv2/core.hpp>
 
 #include "drivers/force/settings.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::sim {
 

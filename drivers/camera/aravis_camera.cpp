@@ -11,7 +11,7 @@
 
 #include "drivers/camera/pixel_convert.h"
 #include "drivers/camera/settings.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::camera {
 

@@ -4,7 +4,7 @@
 #include <map>
 #include <mutex>
 
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::camera {
 

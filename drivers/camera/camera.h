@@ -19,7 +19,7 @@
 
 #include "drivers/camera/frame.h"
 #include "drivers/camera/frame_pool.h"
-#include "drivers/clock.h"
+#include "common/clock.h"
 
 namespace nf::camera {
 

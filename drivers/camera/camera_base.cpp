@@ -1,6 +1,6 @@
 #include "drivers/camera/camera_base.h"
 
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::camera {
 

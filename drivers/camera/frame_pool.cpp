@@ -2,7 +2,7 @@
 
 #include <string>
 
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::camera {
 

@@ -4,9 +4,9 @@
 #include <cmath>
 #include <thread>
 
-#include "daemon/session/session.h"
+#include "session/session.h"
 #include "drivers/camera/settings.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::camera {
 

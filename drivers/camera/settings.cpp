@@ -3,7 +3,7 @@
 #include <cmath>
 #include <sstream>
 
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::camera {
 

@@ -17,20 +17,10 @@ add_library(nf_force
 )
 target_include_directories(nf_force PUBLIC ${NF_INCLUDE_ROOT})
 target_link_libraries(nf_force
-  PUBLIC Eigen3::Eigen tomlplusplus::tomlplusplus PkgConfig::MODBUS Threads::Threads
-  PRIVATE nf_warnings)
-
-# Replay of recorded sessions reads them through nf_session (daemon/session). That target
-# may be defined anywhere in the tree, so the link is decided once the whole tree is read.
-function(nf_force_link_session)
-  if(TARGET nf_session)
-    target_link_libraries(nf_force PRIVATE nf_session)
-    target_compile_definitions(nf_force PRIVATE NF_FORCE_WITH_SESSION=1)
-  else()
-    message(STATUS "nf_force: nf_session not defined; replay of sessions is unavailable")
-  endif()
-endfunction()
-cmake_language(DEFER DIRECTORY ${CMAKE_SOURCE_DIR} CALL nf_force_link_session)
+  PUBLIC nf_common Eigen3::Eigen tomlplusplus::tomlplusplus PkgConfig::MODBUS Threads::Threads
+  PRIVATE nf_session nf_warnings)
+# Replay of recorded sessions reads them through nf_session (session/, a lower layer).
+target_compile_definitions(nf_force PRIVATE NF_FORCE_WITH_SESSION=1)
 
 # Peers for tests, benchmarks and bench work on loopback: a Net F/T RDT simulator.
 # Not part of the daemon.

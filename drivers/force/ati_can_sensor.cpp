@@ -10,7 +10,7 @@
 #include <sys/time.h>
 
 #include "drivers/force/posix_io.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::force {
 

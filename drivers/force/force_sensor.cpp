@@ -8,7 +8,7 @@
 #include "drivers/force/replay_sensor.h"
 #include "drivers/force/robotiq_sensor.h"
 #include "drivers/force/sim_sensor.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::force {
 

@@ -17,8 +17,8 @@
 
 #include <toml++/toml.h>
 
-#include "drivers/clock.h"
-#include "estimator/force.h"
+#include "common/clock.h"
+#include "common/force.h"
 
 namespace nf::force {
 

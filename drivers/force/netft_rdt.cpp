@@ -5,7 +5,7 @@
 #include <string>
 
 #include "drivers/force/byte_order.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::force::netft {
 

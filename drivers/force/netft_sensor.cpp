@@ -6,7 +6,7 @@
 #include <sys/socket.h>
 
 #include "drivers/force/posix_io.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::force {
 

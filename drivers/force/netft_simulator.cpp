@@ -7,9 +7,9 @@
 #include <fcntl.h>
 #include <sys/socket.h>
 
-#include "drivers/clock.h"
+#include "common/clock.h"
 #include "drivers/force/posix_io.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::force {
 

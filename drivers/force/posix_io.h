@@ -13,7 +13,7 @@
 
 #include <cstring>
 
-#include "drivers/clock.h"
+#include "common/clock.h"
 
 namespace nf::force {
 

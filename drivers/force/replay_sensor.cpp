@@ -5,10 +5,10 @@
 #include <fstream>
 
 #include "drivers/force/ati_can_sensor.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 #ifdef NF_FORCE_WITH_SESSION
-#include "daemon/session/session.h"
+#include "session/session.h"
 #endif
 
 namespace nf::force {

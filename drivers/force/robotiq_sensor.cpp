@@ -9,7 +9,7 @@
 #include <termios.h>
 
 #include "drivers/force/posix_io.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::force {
 

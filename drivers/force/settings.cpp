@@ -4,7 +4,7 @@
 #include <cstdio>
 #include <sstream>
 
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::force {
 

@@ -1,30 +1,21 @@
-# Haptic device role (issue 8, docs/haptic.md): the device interface and its backends, the
-# sim plant, trajectories, the PIV controller, and — in a library of its own so that it
-# cannot depend on the controller — the safety supervisor and the emergency stop.
+# Haptic device role (docs/haptic.md): the device interface and its backends (the sim
+# plant behind the sim device; mlhi), the fault bits, the settings reader and the
+# subject's emergency stop. The controller and the supervisor are in control/.
 pkg_check_modules(LIBUSB REQUIRED IMPORTED_TARGET libusb-1.0)
 
-add_library(nf_haptic_safety
+add_library(nf_haptic
   settings.cpp
   faults.cpp
-  supervisor.cpp
   estop.cpp
-)
-target_include_directories(nf_haptic_safety PUBLIC ${NF_INCLUDE_ROOT})
-target_link_libraries(nf_haptic_safety
-  PUBLIC Eigen3::Eigen tomlplusplus::tomlplusplus Threads::Threads
-  PRIVATE PkgConfig::LIBUSB nf_warnings)
-
-add_library(nf_haptic
   haptic_device.cpp
   mlhi_settings.cpp
   sim_plant.cpp
   sim_device.cpp
-  trajectory.cpp
-  controller.cpp
-  sim_loop.cpp
 )
 target_include_directories(nf_haptic PUBLIC ${NF_INCLUDE_ROOT})
-target_link_libraries(nf_haptic PUBLIC nf_haptic_safety Eigen3::Eigen tomlplusplus::tomlplusplus PRIVATE nf_warnings)
+target_link_libraries(nf_haptic
+  PUBLIC nf_common Eigen3::Eigen tomlplusplus::tomlplusplus Threads::Threads
+  PRIVATE PkgConfig::LIBUSB nf_warnings)
 
 # The vendor's Maglev API (ml_api.h and its library), only when given at configure time.
 set(NF_MLHI_SDK "" CACHE PATH "Maglev (MLHI) SDK directory holding include/ml_api.h and lib/; empty: no mlhi backend")

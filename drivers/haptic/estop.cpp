@@ -7,7 +7,7 @@
 #include <libusb.h>
 
 #include "drivers/haptic/settings.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::haptic {
 

@@ -4,7 +4,7 @@
 #include "drivers/haptic/mlhi_settings.h"
 #include "drivers/haptic/settings.h"
 #include "drivers/haptic/sim_device.h"
-#include "estimator/error.h"
+#include "common/error.h"
 #ifdef NF_HAVE_MLHI
 #include "drivers/haptic/mlhi_device.h"
 #endif

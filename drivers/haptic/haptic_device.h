@@ -17,7 +17,7 @@
 #include <Eigen/Core>
 #include <toml++/toml.h>
 
-#include "drivers/clock.h"
+#include "common/clock.h"
 #include "drivers/haptic/faults.h"
 
 namespace nf::haptic {

@@ -6,7 +6,7 @@
 #include <algorithm>
 #include <cstdio>
 
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::haptic {
 

@@ -2,7 +2,7 @@
 
 #include <algorithm>
 
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::haptic {
 

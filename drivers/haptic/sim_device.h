@@ -4,7 +4,7 @@
 // so on a ManualClock the device is exactly repeatable and runs faster than real time.
 #include <cstdint>
 
-#include "drivers/clock.h"
+#include "common/clock.h"
 #include "drivers/haptic/haptic_device.h"
 #include "drivers/haptic/sim_plant.h"
 

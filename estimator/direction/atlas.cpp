@@ -3,7 +3,7 @@
 #include <map>
 #include <set>
 
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::direction {
 

@@ -1,7 +1,7 @@
 #include "estimator/direction/atlas_file.h"
 
-#include "estimator/error.h"
-#include "estimator/h5.h"
+#include "common/error.h"
+#include "common/h5.h"
 #include "estimator/model_file.h"
 #include "nailforce/version.h"
 

@@ -6,7 +6,7 @@
 #include <mutex>
 #include <numbers>
 
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::direction {
 

@@ -4,7 +4,7 @@
 #include <cmath>
 #include <numbers>
 
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::direction {
 

@@ -4,7 +4,7 @@
 #include <cmath>
 #include <set>
 
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::direction {
 

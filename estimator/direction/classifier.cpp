@@ -1,6 +1,6 @@
 #include "estimator/direction/classifier.h"
 
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::direction {
 

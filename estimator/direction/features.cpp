@@ -4,7 +4,7 @@
 #include <opencv2/imgproc.hpp>
 #include <vector>
 
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::direction {
 

@@ -2,7 +2,7 @@
 
 #include <opencv2/imgproc.hpp>
 
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::direction {
 

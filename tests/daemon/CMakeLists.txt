@@ -1,9 +1,6 @@
 add_subdirectory(client)
-nf_add_gtest(test_session
-  SOURCES test_csv.cpp test_import_dir.cpp test_session_h5.cpp
-  LIBS nf_session)
 nf_add_gtest(test_offline
-  SOURCES test_plot.cpp test_tracking.cpp
+  SOURCES offline/test_plot.cpp offline/test_tracking.cpp
   LIBS nf_offline)
 
 # The session file must be readable without our code: h5py reads what `nailforce import` wrote.
@@ -24,7 +21,7 @@ add_subdirectory(runtime)
 
 # Issue 8: the daemon's haptic path and the plant-backed sim contact, on a ManualClock.
 nf_add_gtest(test_haptic_path
-  SOURCES test_haptic_path.cpp
+  SOURCES runtime/test_haptic_path.cpp
   LIBS nf_runtime)
 
 # Issue 8: `nailforce calibrate` end to end on the sim rig (tests/daemon/runtime/test_calibrate.py).

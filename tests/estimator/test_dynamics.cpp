@@ -5,7 +5,7 @@
 
 #include <gtest/gtest.h>
 
-#include "estimator/error.h"
+#include "common/error.h"
 #include "estimator/linear_model.h"
 
 namespace nf {

@@ -5,7 +5,7 @@
 
 #include <Eigen/Dense>
 
-#include "estimator/error.h"
+#include "common/error.h"
 #include "estimator/linear_model.h"
 #include "estimator/poly_model.h"
 

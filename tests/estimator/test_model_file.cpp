@@ -5,8 +5,8 @@
 #include <filesystem>
 #include <fstream>
 
-#include "estimator/error.h"
-#include "estimator/h5.h"
+#include "common/error.h"
+#include "common/h5.h"
 #include "estimator/model_file.h"
 #include "estimator/poly_model.h"
 

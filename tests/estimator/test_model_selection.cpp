@@ -7,7 +7,7 @@
 
 #include <gtest/gtest.h>
 
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf {
 namespace {

@@ -5,7 +5,7 @@
 
 #include <opencv2/imgproc.hpp>
 
-#include "estimator/error.h"
+#include "common/error.h"
 #include "estimator/registration.h"
 
 namespace nf {

@@ -5,7 +5,7 @@
 #include <string>
 #include <vector>
 
-#include "estimator/error.h"
+#include "common/error.h"
 #include "estimator/linear_model.h"
 #include "estimator/response_curve.h"
 

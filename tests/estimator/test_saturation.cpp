@@ -4,7 +4,7 @@
 #include <random>
 #include <vector>
 
-#include "estimator/error.h"
+#include "common/error.h"
 #include "estimator/saturation.h"
 
 namespace nf {

@@ -5,7 +5,7 @@
 #include <toml++/toml.h>
 
 #include "daemon/runtime/config.h"
-#include "estimator/error.h"
+#include "common/error.h"
 #include "tests/fuzz/fuzz_target.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {

@@ -6,8 +6,8 @@
 #include <fstream>
 #include <string>
 
-#include "daemon/session/csv.h"
-#include "estimator/error.h"
+#include "session/csv.h"
+#include "common/error.h"
 #include "tests/fuzz/fuzz_target.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {

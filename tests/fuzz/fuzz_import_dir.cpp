@@ -1,4 +1,4 @@
-// The import directory reader (daemon/session/import_dir.cpp: meta.json, frames.csv,
+// The import directory reader (session/import_dir.cpp: meta.json, frames.csv,
 // forces.csv, then the frames' PNGs) on arbitrary contents. The input is split at the
 // first two "\n--\n" into meta.json, frames.csv and forces.csv of one scratch directory;
 // no PNG exists, so a reader that accepts all three must then refuse the missing frame.
@@ -11,8 +11,8 @@
 #include <string>
 #include <string_view>
 
-#include "daemon/session/session.h"
-#include "estimator/error.h"
+#include "session/session.h"
+#include "common/error.h"
 #include "tests/fuzz/fuzz_target.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {

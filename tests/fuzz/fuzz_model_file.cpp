@@ -11,7 +11,7 @@
 #include <cstdlib>
 #include <string>
 
-#include "estimator/error.h"
+#include "common/error.h"
 #include "estimator/model_file.h"
 #include "tests/fuzz/fuzz_target.h"
 

@@ -3,7 +3,7 @@
 #include <string_view>
 
 #include "drivers/force/netft_rdt.h"
-#include "estimator/error.h"
+#include "common/error.h"
 #include "tests/fuzz/fuzz_target.h"
 
 using namespace nf::force::netft;

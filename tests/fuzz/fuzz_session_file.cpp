@@ -1,4 +1,4 @@
-// The HDF5 session loader (daemon/session/session_h5.cpp, read_session_h5) on arbitrary
+// The HDF5 session loader (session/session_h5.cpp, read_session_h5) on arbitrary
 // bytes: the input is the file. Seed: a 3-frame 8×6 RGB session with forces and labels
 // (tests/fuzz/corpus/session_file/, `nailforce import` of a hand-made directory). Whatever
 // the bytes, read_session_h5 returns a session or throws nf::Error, and reading each frame
@@ -12,8 +12,8 @@
 #include <cstdlib>
 #include <string>
 
-#include "daemon/session/session.h"
-#include "estimator/error.h"
+#include "session/session.h"
+#include "common/error.h"
 #include "tests/fuzz/fuzz_target.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {

@@ -11,10 +11,10 @@ echo "$out" | tail -1
 work=$(mktemp -d); trap 'rm -rf "$work"' EXIT
 fresh() {  # a minimal tree with the real layer map and baseline
   rm -rf "$work/t"; mkdir -p "$work/t/scripts" "$work/t/estimator" "$work/t/drivers/force" \
-    "$work/t/daemon/runtime" "$work/t/daemon/sim" "$work/t/drivers/haptic"
+    "$work/t/daemon/runtime" "$work/t/daemon/sim" "$work/t/control/safety"
   cp "$src/scripts/layers.txt" "$work/t/scripts/"
   : > "$work/t/scripts/layers-baseline.txt"
-  echo '#include "estimator/error.h"' > "$work/t/drivers/force/a.cpp"
+  echo '#include "common/error.h"' > "$work/t/drivers/force/a.cpp"
 }
 expect_fail() {  # $1 what, $2 text the message must hold
   local rc=0 msg
@@ -38,8 +38,8 @@ expect_fail "sideways include" "drivers/force/b.cpp (layer force, rank 3) includ
 fresh; echo '#include "daemon/sim/sim_rig.h"' >> "$work/t/daemon/runtime/c.cpp"
 expect_fail "forbidden include" "daemon/runtime/c.cpp (layer runtime, rank 7) includes daemon/sim/sim_rig.h (layer sim, rank 6): forbidden"
 
-fresh; echo '#include "drivers/haptic/controller.h"' >> "$work/t/drivers/haptic/supervisor.cpp"
-expect_fail "supervisor includes the controller" "drivers/haptic/supervisor.cpp (layer safety, rank 4) includes drivers/haptic/controller.h (layer control, rank 5): forbidden"
+fresh; echo '#include "control/controller.h"' >> "$work/t/control/safety/supervisor.cpp"
+expect_fail "supervisor includes the controller" "control/safety/supervisor.cpp (layer safety, rank 4) includes control/controller.h (layer control, rank 5): forbidden"
 
 fresh; echo '#include "daemon/runtime/daemon.h"' >> "$work/t/estimator/x.cpp"
 echo 'estimator/x.cpp -> daemon/runtime/daemon.h' > "$work/t/scripts/layers-baseline.txt"

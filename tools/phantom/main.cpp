@@ -8,7 +8,7 @@
 
 #include <CLI/CLI.hpp>
 
-#include "estimator/error.h"
+#include "common/error.h"
 #include "tools/phantom/phantom.h"
 
 namespace {

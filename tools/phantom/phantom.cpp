@@ -8,7 +8,7 @@
 
 #include <opencv2/imgproc.hpp>
 
-#include "estimator/error.h"
+#include "common/error.h"
 #include "tools/phantom/rng.h"
 
 namespace nf::phantom {

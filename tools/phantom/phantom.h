@@ -23,7 +23,7 @@
 #include <Eigen/Core>
 #include <opencv2/core.hpp>
 
-#include "estimator/force.h"
+#include "common/force.h"
 
 namespace nf::phantom {
 

@@ -12,7 +12,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
-#include "estimator/error.h"
+#include "common/error.h"
 #include "nailforce/version.h"
 #include "tools/phantom/phantom.h"
 #include "tools/phantom/rng.h"

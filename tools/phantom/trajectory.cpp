@@ -2,7 +2,7 @@
 #include <algorithm>
 #include <cmath>
 
-#include "estimator/error.h"
+#include "common/error.h"
 #include "tools/phantom/phantom.h"
 #include "tools/phantom/rng.h"
 

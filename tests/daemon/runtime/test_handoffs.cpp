@@ -14,7 +14,7 @@
 #include "daemon/runtime/main_queue.h"
 #include "daemon/runtime/spsc_ring.h"
 #include "drivers/camera/frame_pool.h"
-#include "estimator/force.h"
+#include "common/force.h"
 
 namespace nf::rt {
 namespace {

@@ -23,7 +23,7 @@
 #include "daemon/runtime/estimator_thread.h"
 #include "daemon/runtime/event_loop.h"
 #include "daemon/runtime/server.h"
-#include "drivers/clock.h"
+#include "common/clock.h"
 #include "drivers/force/force_sensor.h"
 #include "estimator/direction/classifier.h"
 #include "estimator/linear_model.h"

@@ -17,7 +17,7 @@
 
 #include "drivers/camera/aravis_camera.h"
 #include "drivers/camera/camera.h"
-#include "estimator/error.h"
+#include "common/error.h"
 #include "tests/drivers/camera/fake_gv_camera.h"
 
 namespace nf::camera {

@@ -9,7 +9,7 @@
 #include "drivers/camera/camera.h"
 #include "drivers/camera/sim_camera.h"
 #include "drivers/camera/v4l2_camera.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::camera {
 namespace {

@@ -9,9 +9,9 @@
 #include <mutex>
 #include <thread>
 
-#include "daemon/session/session.h"
+#include "session/session.h"
 #include "drivers/camera/camera.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::camera {
 namespace {

@@ -6,7 +6,7 @@
 #include <random>
 
 #include "drivers/camera/timestamp_mapper.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::camera {
 namespace {

@@ -5,7 +5,7 @@
 #include <gtest/gtest.h>
 
 #include "drivers/camera/v4l2_logic.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::camera {
 namespace {

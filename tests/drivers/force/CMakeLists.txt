@@ -6,10 +6,5 @@ nf_add_gtest(test_force_ati_can SOURCES test_force_ati_can.cpp LIBS nf_force)
 nf_add_gtest(test_force_robotiq SOURCES test_force_robotiq.cpp LIBS nf_force)
 nf_add_gtest(test_force_sim SOURCES test_force_sim.cpp LIBS nf_force)
 
-# Replay of recorded sessions goes through the session reader; built once it exists.
-function(nf_force_session_test)
-  if(TARGET nf_session)
-    nf_add_gtest(test_force_replay_session SOURCES ${CMAKE_CURRENT_FUNCTION_LIST_DIR}/test_force_replay_session.cpp LIBS nf_force nf_session)
-  endif()
-endfunction()
-cmake_language(DEFER DIRECTORY ${CMAKE_SOURCE_DIR} CALL nf_force_session_test)
+# Replay of recorded sessions goes through the session reader (session/).
+nf_add_gtest(test_force_replay_session SOURCES test_force_replay_session.cpp LIBS nf_force nf_session)

@@ -1,6 +1,6 @@
 #pragma once
 // Shared by the force tests whose peers run in threads of a loaded host.
-#include "drivers/clock.h"
+#include "common/clock.h"
 #include "drivers/force/force_sensor.h"
 
 namespace nf::force::test {

@@ -16,7 +16,7 @@
 #include "drivers/force/ati_can_sensor.h"
 #include "drivers/force/force_sensor.h"
 #include "drivers/force/replay_sensor.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::force {
 namespace {

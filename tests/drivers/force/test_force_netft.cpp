@@ -13,7 +13,7 @@
 #include "drivers/force/netft_sensor.h"
 #include "drivers/force/netft_simulator.h"
 #include "drivers/force/posix_io.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::force {
 namespace {

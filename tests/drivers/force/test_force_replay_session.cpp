@@ -7,10 +7,10 @@
 
 #include <gtest/gtest.h>
 
-#include "daemon/session/session.h"
+#include "session/session.h"
 #include "drivers/force/force_sensor.h"
 #include "drivers/force/replay_sensor.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::force {
 namespace {

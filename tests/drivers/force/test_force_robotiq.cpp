@@ -16,7 +16,7 @@
 #include "drivers/force/force_sensor.h"
 #include "drivers/force/robotiq_protocol.h"
 #include "drivers/force/robotiq_sensor.h"
-#include "estimator/error.h"
+#include "common/error.h"
 #include "tests/drivers/force/peers.h"
 
 namespace nf::force {

@@ -7,7 +7,7 @@
 #include "drivers/force/force_sensor.h"
 #include "drivers/force/sensor_base.h"
 #include "drivers/force/sim_sensor.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::force {
 namespace {

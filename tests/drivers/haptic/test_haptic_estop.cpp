@@ -8,7 +8,7 @@
 #include <gtest/gtest.h>
 
 #include "drivers/haptic/estop.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::haptic {
 namespace {

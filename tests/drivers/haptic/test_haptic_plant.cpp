@@ -11,7 +11,7 @@
 #include "drivers/haptic/mlhi_settings.h"
 #include "drivers/haptic/sim_device.h"
 #include "drivers/haptic/sim_plant.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::haptic {
 namespace {

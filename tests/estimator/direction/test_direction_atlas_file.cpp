@@ -8,8 +8,8 @@
 #include <random>
 
 #include "estimator/direction/atlas_file.h"
-#include "estimator/error.h"
-#include "estimator/h5.h"
+#include "common/error.h"
+#include "common/h5.h"
 
 namespace nf::direction {
 namespace {

@@ -14,7 +14,7 @@
 #include "estimator/direction/bspline.h"
 #include "estimator/direction/direction.h"
 #include "estimator/direction/pca_lda.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::direction {
 namespace {

@@ -7,7 +7,7 @@
 
 #include "estimator/direction/interfinger.h"
 #include "estimator/direction/subject.h"
-#include "estimator/error.h"
+#include "common/error.h"
 #include "tests/estimator/direction/phantom_frames.h"
 
 namespace nf::direction {

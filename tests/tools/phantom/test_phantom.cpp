@@ -16,7 +16,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
-#include "estimator/error.h"
+#include "common/error.h"
 #include "tools/phantom/phantom.h"
 
 namespace fs = std::filesystem;

@@ -1,0 +1,4 @@
+# The session format (session/): CSV, import directories, HDF5 session files.
+nf_add_gtest(test_session
+  SOURCES test_csv.cpp test_import_dir.cpp test_session_h5.cpp
+  LIBS nf_session)
