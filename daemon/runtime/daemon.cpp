@@ -36,6 +36,7 @@
 #include "drivers/force/force_sensor.h"
 #include "estimator/direction/atlas_file.h"
 #include "common/error.h"
+#include "common/unique_fd.h"
 #include "nailforce/version.h"
 
 namespace nf::rt {
@@ -234,7 +235,7 @@ struct Daemon::Impl {
   std::string last_reload_error;
   std::vector<std::string> last_applied, restart_pending;
 
-  int sfd = -1, tfd = -1;
+  UniqueFd sfd, tfd;
   bool running = true;
   bool ready = false;
   uint64_t published = 0;
@@ -408,17 +409,17 @@ void Daemon::Impl::setup_signals_and_timer() {
   sigaddset(&mask, SIGPIPE);
   // Blocked in every thread (threads inherit the mask): only the signalfd sees them.
   pthread_sigmask(SIG_BLOCK, &mask, nullptr);
-  sfd = signalfd(-1, &mask, SFD_NONBLOCK | SFD_CLOEXEC);
-  if (sfd < 0) throw Error(std::string("signalfd: ") + std::strerror(errno));
-  loop.add(sfd, EPOLLIN, [this](uint32_t) { on_signal(); });
-  tfd = timerfd_create(CLOCK_MONOTONIC, TFD_NONBLOCK | TFD_CLOEXEC);
-  if (tfd < 0) throw Error(std::string("timerfd_create: ") + std::strerror(errno));
+  sfd.reset(signalfd(-1, &mask, SFD_NONBLOCK | SFD_CLOEXEC));
+  if (!sfd) throw Error(std::string("signalfd: ") + std::strerror(errno));
+  loop.add(sfd.get(), EPOLLIN, [this](uint32_t) { on_signal(); });
+  tfd.reset(timerfd_create(CLOCK_MONOTONIC, TFD_NONBLOCK | TFD_CLOEXEC));
+  if (!tfd) throw Error(std::string("timerfd_create: ") + std::strerror(errno));
   // 20 ms ticks: watchdog decisions, status, tare completion.
   itimerspec its{};
   its.it_interval.tv_nsec = 20'000'000;
   its.it_value.tv_nsec = 20'000'000;
-  timerfd_settime(tfd, 0, &its, nullptr);
-  loop.add(tfd, EPOLLIN, [this](uint32_t) { on_timer(); });
+  timerfd_settime(tfd.get(), 0, &its, nullptr);
+  loop.add(tfd.get(), EPOLLIN, [this](uint32_t) { on_timer(); });
   loop.add(mainq.fd(), EPOLLIN, [this](uint32_t) { mainq.run_pending(); });
   if (sd_watchdog_enabled(0, &watchdog_usec) <= 0) watchdog_usec = 0;
   if (watchdog_usec) NF_LOG_INFO("watchdog: %llu us", (unsigned long long)watchdog_usec);
@@ -426,7 +427,7 @@ void Daemon::Impl::setup_signals_and_timer() {
 
 void Daemon::Impl::on_signal() {
   signalfd_siginfo si{};
-  while (::read(sfd, &si, sizeof si) == ssize_t(sizeof si)) {
+  while (::read(sfd.get(), &si, sizeof si) == ssize_t(sizeof si)) {
     if (si.ssi_signo == SIGTERM || si.ssi_signo == SIGINT) {
       NF_LOG_INFO("%s from pid %u: stopping", si.ssi_signo == SIGTERM ? "SIGTERM" : "SIGINT", si.ssi_pid);
       running = false;
@@ -613,7 +614,7 @@ void Daemon::Impl::notify_status() {
 
 void Daemon::Impl::on_timer() {
   uint64_t ticks;
-  ssize_t r = ::read(tfd, &ticks, sizeof ticks);
+  ssize_t r = ::read(tfd.get(), &ticks, sizeof ticks);
   (void)r;
   const int64_t now = clock.now_ns();
   if (calibrator) calibrator->on_timer(now);  // the supervisor's main-thread heartbeat

@@ -63,7 +63,7 @@ AtiCanSensor::~AtiCanSensor() { stop(); }
 void AtiCanSensor::start() {
   stop();
   const std::string where = "CAN interface " + s_.interface;
-  FdGuard fd(socket(PF_CAN, SOCK_RAW | SOCK_CLOEXEC | SOCK_NONBLOCK, CAN_RAW));
+  UniqueFd fd(socket(PF_CAN, SOCK_RAW | SOCK_CLOEXEC | SOCK_NONBLOCK, CAN_RAW));
   if (fd.get() < 0) {
     const int e = errno;
     throw Error(where + ": socket(PF_CAN) failed: " + errno_text(e) +

@@ -49,7 +49,7 @@ NetFtSensor::~NetFtSensor() { stop(); }
 
 netft::Scaling NetFtSensor::fetch_scaling() const {
   const std::string where = "Net F/T " + s_.address + ":" + std::to_string(s_.http_port) + "/netftapi2.xml";
-  FdGuard fd(socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC | SOCK_NONBLOCK, 0));
+  UniqueFd fd(socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC | SOCK_NONBLOCK, 0));
   if (fd.get() < 0) throw Error(where + ": socket: " + errno_text(errno));
   sockaddr_in a = peer_;
   a.sin_port = htons(s_.http_port);
@@ -97,7 +97,7 @@ void NetFtSensor::start() {
   const std::string where = "Net F/T " + info_.device;
   if (s_.counts_from_device) s_.scaling = fetch_scaling();
 
-  FdGuard fd(socket(AF_INET, SOCK_DGRAM | SOCK_CLOEXEC | SOCK_NONBLOCK, 0));
+  UniqueFd fd(socket(AF_INET, SOCK_DGRAM | SOCK_CLOEXEC | SOCK_NONBLOCK, 0));
   if (fd.get() < 0) throw Error(where + ": socket: " + errno_text(errno));
   const int one = 1;
   if (setsockopt(fd.get(), SOL_SOCKET, SO_TIMESTAMPNS, &one, sizeof one) < 0)

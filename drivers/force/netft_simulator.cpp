@@ -118,7 +118,7 @@ void NetFtSimulator::handle_request() {
 }
 
 void NetFtSimulator::handle_http() {
-  FdGuard c(accept4(http_fd_, nullptr, nullptr, SOCK_CLOEXEC));
+  UniqueFd c(accept4(http_fd_, nullptr, nullptr, SOCK_CLOEXEC));
   if (c.get() < 0) return;
   std::string req;
   char buf[1024];

@@ -14,6 +14,7 @@
 #include <cstring>
 
 #include "common/clock.h"
+#include "common/unique_fd.h"
 
 namespace nf::force {
 
@@ -117,26 +118,6 @@ inline RecvStatus recv_stamped(int fd, void* buf, size_t len, Received& out) noe
     return RecvStatus::data;
   }
 }
-
-// Closes on scope exit unless released.
-class FdGuard {
- public:
-  explicit FdGuard(int fd) : fd_(fd) {}
-  FdGuard(const FdGuard&) = delete;
-  FdGuard& operator=(const FdGuard&) = delete;
-  ~FdGuard() {
-    if (fd_ >= 0) ::close(fd_);
-  }
-  int get() const { return fd_; }
-  int release() {
-    const int f = fd_;
-    fd_ = -1;
-    return f;
-  }
-
- private:
-  int fd_;
-};
 
 std::string errno_text(int err);
 
