@@ -13,19 +13,23 @@
 #include <sstream>
 #include <thread>
 
-#include "daemon/cli/connection.h"
+#include "daemon/client/connection.h"
 #include "daemon/cli/progress.h"
 #include "daemon/offline/plot.h"
-#include "daemon/session/session.h"
+#include "session/session.h"
 #include "estimator/direction/atlas.h"
 #include "estimator/direction/atlas_file.h"
 #include "estimator/direction/evaluation.h"
-#include "estimator/error.h"
+#include "common/error.h"
 #include "estimator/model_file.h"
 #include "estimator/pairing.h"
 #include "nailforce/version.h"
 
 namespace nf::cli {
+
+using client::Connection;
+using client::Failure;
+using client::default_runtime_dir;
 
 namespace {
 

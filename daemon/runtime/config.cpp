@@ -9,7 +9,7 @@
 #include "drivers/force/settings.h"
 #include "drivers/haptic/haptic_device.h"
 #include "drivers/haptic/settings.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::rt {
 

@@ -13,7 +13,7 @@
 
 #include "daemon/runtime/calibration.h"
 #include "daemon/sim/sim_rig.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::rt {
 

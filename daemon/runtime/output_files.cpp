@@ -7,7 +7,7 @@
 #include <cstring>
 #include <system_error>
 
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::rt {
 

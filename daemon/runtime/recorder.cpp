@@ -9,8 +9,8 @@
 
 #include "daemon/runtime/log.h"
 #include "daemon/runtime/recorder_file.h"
-#include "estimator/error.h"
-#include "estimator/h5.h"
+#include "common/error.h"
+#include "common/h5.h"
 
 namespace nf::rt {
 

@@ -18,9 +18,9 @@
 #include <opencv2/core.hpp>
 
 #include "daemon/runtime/frame_result.h"
-#include "estimator/error.h"
-#include "estimator/force.h"
-#include "estimator/h5.h"
+#include "common/error.h"
+#include "common/force.h"
+#include "common/h5.h"
 
 namespace nf::rt {
 

@@ -12,7 +12,7 @@
 #include <gtest/gtest.h>
 
 #include "daemon/runtime/output_files.h"
-#include "estimator/error.h"
+#include "common/error.h"
 
 namespace nf::rt {
 namespace {

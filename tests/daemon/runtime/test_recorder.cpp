@@ -17,9 +17,9 @@
 #include <opencv2/core.hpp>
 
 #include "daemon/runtime/recorder.h"
-#include "daemon/session/session.h"
-#include "drivers/clock.h"
-#include "estimator/h5.h"
+#include "session/session.h"
+#include "common/clock.h"
+#include "common/h5.h"
 #include "estimator/pairing.h"
 
 namespace nf::rt {
