@@ -96,7 +96,7 @@ DaemonConfig parse_config(const toml::table& t, const std::filesystem::path& sou
         throw Error("estimator.atlas: \"" + c.estimator.atlas +
                     "\" is not a regular file: expected a direction atlas (.h5), or \"\" for none");
     }
-    c.estimator.half_window_ms = s.number("half_window_ms", -1, -1, 1000);
+    c.estimator.half_window_ms = s.number("half_window_ms", 5, -1, 1000);
     c.estimator.max_gap_ms = s.number("max_gap_ms", 6, 0.1, 1000);
     c.estimator.max_quality = s.number("max_quality", 4, 0, 1e9);
     c.estimator.frame_queue = int(s.integer("frame_queue", 4, 1, 64));

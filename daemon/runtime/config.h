@@ -27,7 +27,7 @@ struct ControlConfig {
 struct EstimatorConfig {
   std::string model;              // model file; "" = run without a model (no force)
   std::string atlas;              // direction atlas (docs/direction.md); "" = no direction
-  double half_window_ms = -1;     // pairing half-window; < 0: half the frame's exposure
+  double half_window_ms = 5;      // pairing half-window, as `nailforce --window-ms`; < 0: half the frame's exposure
   double max_gap_ms = 6;          // pairing coverage gap limit. Unit: [ms]
   double max_quality = 4;         // residual quality above this is flagged residual_ok=false
   int frame_queue = 4;            // frames waiting for the estimator (drop-oldest)

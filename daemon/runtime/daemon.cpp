@@ -34,6 +34,7 @@
 #include "drivers/haptic/sim_device.h"
 #include "drivers/camera/camera.h"
 #include "drivers/force/force_sensor.h"
+#include "drivers/replay_timeline.h"
 #include "estimator/direction/atlas_file.h"
 #include "estimator/error.h"
 #include "nailforce/version.h"
@@ -209,6 +210,7 @@ struct Daemon::Impl {
   std::unique_ptr<HapticPath> haptic_path;
   std::unique_ptr<Calibrator> calibrator;
   std::unique_ptr<sim::SimRig> rig;
+  ReplayTimeline replay_timeline;  // camera and force replays of one session: one time base
   std::unique_ptr<force::ForceSensor> sensor;
   std::unique_ptr<camera::Camera> camera;
   std::unique_ptr<SpscRing<ForceSample>> ring_est, ring_rec;
@@ -281,6 +283,7 @@ void Daemon::Impl::setup() {
   force::ForceTruth* truth = nullptr;
   camera::CameraDeps deps;
   deps.clock = &clock;
+  deps.replay_timeline = &replay_timeline;
   if (cfg.sim) {
     profile = std::make_shared<sim::ScriptedProfile>(cfg.rig, clock.now_ns());
     contact = std::make_shared<sim::SwitchedContact>(profile);
@@ -290,7 +293,7 @@ void Daemon::Impl::setup() {
     NF_LOG_INFO("sim rig: subject %s, %d setpoints, script period %.1f s, tau %.3f s", rig->subject().id.c_str(),
                 cfg.rig.setpoints, profile->duration_s(), rig->tau_s());
   }
-  sensor = force::make_force_sensor(cfg.force_backend, cfg.force, force::SensorEnv{&clock, truth});
+  sensor = force::make_force_sensor(cfg.force_backend, cfg.force, force::SensorEnv{&clock, truth, &replay_timeline});
   force::require_rate(*sensor, cfg.control.rate_hz, "control.rate_hz");
   camera = camera::make_camera_from_config(cfg.camera, deps);
   ring_est = std::make_unique<SpscRing<ForceSample>>(size_t(cfg.control.ring_samples));

@@ -21,6 +21,10 @@
 #include "drivers/camera/frame_pool.h"
 #include "drivers/clock.h"
 
+namespace nf {
+class ReplayTimeline;  // drivers/replay_timeline.h
+}
+
 namespace nf::camera {
 
 // Called on the driver's acquisition thread for every frame. Must return quickly (it
@@ -85,6 +89,7 @@ using FrameRenderer = std::function<void(int64_t t_ns, cv::Mat& image)>;
 struct CameraDeps {
   Clock* clock{};           // sim and replay pace on it; nullptr = host monotonic clock
   FrameRenderer renderer;   // sim only
+  ReplayTimeline* replay_timeline{};  // replay: the time base shared with a force replay; null: its own
 };
 
 class Camera {

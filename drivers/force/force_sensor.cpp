@@ -42,7 +42,10 @@ std::unique_ptr<ForceSensor> make_replay(const toml::table& t, const std::string
       throw Error(prefix + ".path = \"" + s.path + "\": cannot tell the sample rate (give rate_hz)");
   }
   s.common.rate_hz *= s.speed;  // what the clock sees: the recording's rate, sped up
-  return std::make_unique<ReplaySensor>(s, std::move(data), clock_of(env));
+  // A session's forces share the recorded clock of its frames, so they join the time base
+  // of a camera replay; a candump log's times are CLOCK_REALTIME and play on their own.
+  ReplayTimeline* shared = s.format == "session" ? env.replay_timeline : nullptr;
+  return std::make_unique<ReplaySensor>(s, std::move(data), clock_of(env), shared);
 }
 
 struct Backend {

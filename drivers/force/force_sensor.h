@@ -20,6 +20,10 @@
 #include "drivers/clock.h"
 #include "estimator/force.h"
 
+namespace nf {
+class ReplayTimeline;  // drivers/replay_timeline.h
+}
+
 namespace nf::force {
 
 // fx, fy, fz [N]; tx, ty, tz [N·m].
@@ -108,6 +112,7 @@ class ForceTruth;
 struct SensorEnv {
   Clock* clock{};         // sim and replay run on it; null: the host monotonic clock
   ForceTruth* truth{};    // sim: the simulated rig's contact force; null: config `constant`
+  ReplayTimeline* replay_timeline{};  // replay: the time base shared with a camera replay; null: its own
 };
 
 // The backend names make_force_sensor() knows, in a stable order.

@@ -27,6 +27,8 @@ ReplaySettings parse_replay_settings(const toml::table& t, const std::string& pr
   }
   r.speed = s.number("speed", 1.0, 0.01, 1000);
   r.loop = s.boolean("loop", false);
+  r.start_delay_s = s.number("start_delay_s", 0, 0, 3600);
+  r.prefix = prefix;
   if (r.format == "candump") {
     r.base_id = static_cast<uint8_t>(s.required_integer("base_id", 0, 127));
     r.interface = s.string("interface", "");
@@ -102,29 +104,56 @@ double median_rate_hz(const std::vector<RecordedSample>& d) {
   return m > 0 ? 1e9 / static_cast<double>(m) : 0;
 }
 
-ReplaySensor::ReplaySensor(const ReplaySettings& s, std::vector<RecordedSample> data, Clock& clock)
-    : SensorBase(SensorInfo{"replay", s.path, 0, false}, s.common), s_(s), data_(std::move(data)), clock_(clock) {}
+ReplaySensor::ReplaySensor(const ReplaySettings& s, std::vector<RecordedSample> data, Clock& clock,
+                           ReplayTimeline* shared)
+    : SensorBase(SensorInfo{"replay", s.path, 0, false}, s.common), s_(s), data_(std::move(data)), clock_(clock),
+      shared_(shared) {
+  if (data_.empty()) throw Error(s_.prefix + ".path = \"" + s_.path + "\": no samples");
+  if (shared_ != nullptr) shared_->join(member());
+}
+
+ReplayTimeline::Member ReplaySensor::member() const {
+  // The next pass starts one recorded period (1 / the recording's rate) after the last sample.
+  const int64_t step =
+      s_.common.rate_hz > 0 ? static_cast<int64_t>(std::llround(1e9 * s_.speed / s_.common.rate_hz)) : 1;
+  return {s_.prefix, data_.front().t_ns, data_.back().t_ns, step, s_.speed,
+          static_cast<int64_t>(std::llround(s_.start_delay_s * 1e9))};
+}
 
 void ReplaySensor::start() {
-  t0_clock_ = clock_.now_ns();
-  loop_offset_ = 0;
+  tl_ = shared_;
+  if (tl_ == nullptr) {  // alone: a time base of its own, anchored at this start
+    own_ = std::make_unique<ReplayTimeline>();
+    own_->join(member());
+    tl_ = own_.get();
+  }
+  tl_->start(clock_);
+  pass_ = 0;
   i_ = 0;
+  if (started_ && tl_ == shared_) {
+    // Started again while the other replay plays on: rejoin where the time base is now.
+    const ReplayTimeline::Position p = tl_->at(clock_.now_ns());
+    pass_ = p.pass;
+    i_ = static_cast<size_t>(std::lower_bound(data_.begin(), data_.end(), p.t_ns,
+                                              [](const RecordedSample& r, int64_t t) { return r.t_ns < t; }) -
+                             data_.begin());
+    if (pass_ > 0 && !s_.loop) i_ = data_.size(), pass_ = 0;
+  }
+  started_ = true;
   seq_out_ = 0;
   running_ = true;
-  begin(t0_clock_);
+  // Not stale before the first sample is due (a start delay, or forces that begin after frames).
+  begin(std::max(clock_.now_ns(), i_ < data_.size() ? due(i_) : clock_.now_ns()));
 }
 
-int64_t ReplaySensor::due(size_t i) const noexcept {
-  return t0_clock_ + loop_offset_ +
-         static_cast<int64_t>(std::llround(static_cast<double>(data_[i].t_ns - data_[0].t_ns) / s_.speed));
-}
+int64_t ReplaySensor::due(size_t i) const noexcept { return tl_->to_clock(data_[i].t_ns, pass_); }
 
 ReadStatus ReplaySensor::read(int64_t deadline_ns, Reading& out) noexcept {
   if (!running_) return ReadStatus::stopped;
   if (i_ >= data_.size()) {
     if (!s_.loop) return ReadStatus::end_of_data;
-    // Next pass starts one median period after the last sample.
-    loop_offset_ = due(data_.size() - 1) - t0_clock_ + period_ns_;
+    // The next pass of the time base (it starts one recorded period after the last sample).
+    ++pass_;
     i_ = 0;
   }
   const int64_t t = due(i_);

@@ -4,16 +4,21 @@
 //   format "candump"  a `candump -L` log of an ATI Net CAN OEM, decoded with
 //                     ati_can_protocol.h; calibration from the log's own answers, or config
 //   format "auto"     candump for *.log / *.candump, otherwise session
-// Sample k is delivered at start + (t_k − t_0) / speed on the clock, stamped with that time.
-// Recorded gaps therefore show as staleness, recorded device faults (CAN status) as faults.
-// The recording is read when the sensor is made (not on the real-time path).
+// Sample k is delivered at its time on the replay time base (drivers/replay_timeline.h),
+// anchor + (t_k − origin) / speed on the clock, and stamped with that time; the base is
+// shared with a camera replay when the factory hands one over (SensorEnv::replay_timeline),
+// so frames and samples keep their recorded offsets. Recorded gaps therefore show as
+// staleness, recorded device faults (CAN status) as faults. The recording is read when the
+// sensor is made (not on the real-time path).
 #include <cstdint>
+#include <memory>
 #include <optional>
 #include <string>
 #include <vector>
 
 #include "drivers/force/ati_can_protocol.h"
 #include "drivers/force/sensor_base.h"
+#include "drivers/replay_timeline.h"
 
 namespace nf::force {
 
@@ -26,10 +31,12 @@ struct RecordedSample {
 struct ReplaySettings {
   CommonSettings common;  // rate_hz: the recording's (default: its median rate); the sensor
                           // reports rate_hz * speed, the rate its clock sees
+  std::string prefix{"force.replay"};  // the settings table, for messages
   std::string path;
   std::string format{"auto"};
   double speed{1.0};
   bool loop{false};
+  double start_delay_s{0};  // playback starts this long after start() (the time base's anchor)
   // candump only:
   uint8_t base_id{};
   std::string interface;  // only frames of this interface ("" = any)
@@ -50,7 +57,10 @@ std::vector<RecordedSample> read_session_samples(const std::string& path);
 
 class ReplaySensor final : public SensorBase {
  public:
-  ReplaySensor(const ReplaySettings& s, std::vector<RecordedSample> data, Clock& clock);
+  // `shared`: the time base shared with a camera replay (joined here; throws nf::Error when
+  // the speeds differ); null: one of its own, anchored at each start().
+  ReplaySensor(const ReplaySettings& s, std::vector<RecordedSample> data, Clock& clock,
+               ReplayTimeline* shared = nullptr);
 
   void start() override;
   void stop() noexcept override { running_ = false; }
@@ -60,13 +70,17 @@ class ReplaySensor final : public SensorBase {
 
  private:
   int64_t due(size_t i) const noexcept;
+  ReplayTimeline::Member member() const;
 
   ReplaySettings s_;
   std::vector<RecordedSample> data_;
   Clock& clock_;
   bool running_{false};
-  int64_t t0_clock_{};
-  int64_t loop_offset_{};  // clock time added per completed loop
+  ReplayTimeline* shared_{nullptr};
+  std::unique_ptr<ReplayTimeline> own_;  // made at each start() when there is no shared one
+  ReplayTimeline* tl_{nullptr};          // shared_ or own_
+  bool started_{false};                  // a later start() rejoins the shared time base
+  uint64_t pass_{0};                     // completed loops
   size_t i_{0};
   uint32_t seq_out_{0};
 };

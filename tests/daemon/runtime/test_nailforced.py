@@ -599,7 +599,7 @@ ft = ft[:S]
 w = f["forces/wrench"][:S]
 assert (np.diff(ft) == 2_000_000).all(), "force samples not every 2 ms"
 # The pairing in the file is the mean of the file's own force samples over each window.
-half = 4_000_000  # half of the 8 ms exposure
+half = 5_000_000  # estimator.half_window_ms, default 5 (as `nailforce --window-ms`)
 pw, pn = f["pairing/wrench"][:F], f["pairing/n_samples"][:F]
 inside = 0
 for i in range(F):

@@ -12,5 +12,5 @@ gtest_discover_tests(test_camera_aravis DISCOVERY_TIMEOUT 60
              RUN_SERIAL TRUE)  # a loaded CPU makes the fake camera process itself drop packets
 
 if(TARGET nf_session)
-  nf_add_gtest(test_camera_replay SOURCES test_camera_replay.cpp LIBS nf_camera nf_session)
+  nf_add_gtest(test_camera_replay SOURCES test_camera_replay.cpp LIBS nf_camera nf_force nf_session)
 endif()

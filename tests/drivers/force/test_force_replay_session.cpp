@@ -1,6 +1,8 @@
 // Replay of recorded sessions: an import directory (forces.csv) and the HDF5 session file
-// written from it, paced on a ManualClock. Needs the session reader (nf_session).
+// written from it, paced on a ManualClock; the replay time base a force replay shares with
+// a camera replay (drivers/replay_timeline.h). Needs the session reader (nf_session).
 #include <filesystem>
+#include <functional>
 #include <fstream>
 
 #include <opencv2/imgcodecs.hpp>
@@ -10,6 +12,7 @@
 #include "daemon/session/session.h"
 #include "drivers/force/force_sensor.h"
 #include "drivers/force/replay_sensor.h"
+#include "drivers/replay_timeline.h"
 #include "estimator/error.h"
 
 namespace nf::force {
@@ -105,6 +108,120 @@ TEST(ReplaySession, LoopsWhenAsked) {
       EXPECT_DOUBLE_EQ(rd.sample.w[0], 0.0);  // the second pass starts over
     }
   }
+}
+
+// ---------------------------------------------------------------- the shared time base
+
+std::string what_of(const std::function<void()>& f) {
+  try {
+    f();
+  } catch (const Error& e) {
+    return e.what();
+  }
+  return "(no error)";
+}
+
+TEST(ReplayTimeline, EveryMemberOnOneTimeBaseAnchoredOnce) {
+  ReplayTimeline tl;
+  // A camera from 1.004 s (33.3 ms frames) and forces from 1.000 s (2 ms), one recording.
+  tl.join({"camera.replay", 1'004'000'000, 2'004'000'000, 33'333'333, 1.0, 0});
+  tl.join({"force.replay", 1'000'000'000, 2'010'000'000, 2'000'000, 1.0, 500'000'000});
+  ManualClock clock(7'000'000'000);
+  EXPECT_EQ(tl.start(clock), 7'500'000'000);  // now + the longer start delay
+  clock.advance(123'456);
+  EXPECT_EQ(tl.start(clock), 7'500'000'000);  // the second member's start keeps it
+  EXPECT_EQ(tl.origin_ns(), 1'000'000'000);   // the earlier of the two
+  // A pass ends one step after the member that ends last (the camera: 2.004 s + 33.3 ms).
+  const int64_t pass = 2'037'333'333 - 1'000'000'000;
+  EXPECT_EQ(tl.pass_ns(), pass);
+  EXPECT_EQ(tl.to_clock(1'000'000'000), 7'500'000'000);
+  EXPECT_EQ(tl.to_clock(1'004'000'000), 7'504'000'000);  // the recorded 4 ms, exactly
+  EXPECT_EQ(tl.to_clock(1'004'000'000, 2), 7'504'000'000 + 2 * pass);
+  const ReplayTimeline::Position p = tl.at(7'500'000'000 + pass + 4'000'000);
+  EXPECT_EQ(p.pass, 1u);
+  EXPECT_EQ(p.t_ns, 1'004'000'000);
+  EXPECT_EQ(tl.at(0).pass, 0u);  // before the anchor: the start
+  EXPECT_EQ(tl.at(0).t_ns, 1'000'000'000);
+  EXPECT_NE(what_of([&] { tl.join({"force.replay", 1'000'000'000, 2'000'000'000, 2'000'000, 1.0, 0}); })
+                .find("force.replay: joins a replay time base that is already playing"),
+            std::string::npos);
+}
+
+TEST(ReplayTimeline, SpeedScalesTheTimeBaseAndMembersMustAgree) {
+  ReplayTimeline tl;
+  tl.join({"force.replay", 1'000'000'000, 3'000'000'000, 2'000'000, 2.0, 0});
+  EXPECT_EQ(what_of([&] { tl.join({"camera.replay", 1'000'000'000, 3'000'000'000, 33'333'333, 1.0, 0}); }),
+            "camera.replay.speed = 1 and force.replay.speed = 2: replays that play together share one time "
+            "base and need one speed > 0 (speed = 0, as fast as possible, is for a camera replay alone)");
+  EXPECT_NE(what_of([&] { tl.join({"camera.replay", 5'000'000'000, 6'000'000'000, 33'333'333, 2.0, 0}); })
+                .find("camera.replay (recorded t_ns 5000000000..6000000000) and force.replay (recorded t_ns "
+                      "1000000000..3000000000) do not overlap"),
+            std::string::npos);
+  EXPECT_EQ(tl.members(), 1u);
+  ManualClock clock(10'000'000'000);
+  tl.start(clock);
+  EXPECT_EQ(tl.to_clock(1'000'000'003), 10'000'000'002);  // 3 ns at speed 2: 1.5, rounded
+  EXPECT_EQ(tl.to_clock(2'000'000'000), 10'500'000'000);
+}
+
+TEST(ReplaySession, ASharedTimeBaseKeepsTheOffsetToTheCamerasFrames) {
+  TempDir tmp;
+  const auto dir = write_import_dir(tmp.path());
+  ReplayTimeline tl;
+  // A camera whose first frame was 10 ms before the first force sample (7 s).
+  tl.join({"camera.replay", 6'990'000'000, 7'500'000'000, 33'333'333, 1.0, 0});
+  ManualClock clock(1'000'000'000);
+  auto s = make_force_sensor("replay", toml::parse("path = \"" + dir.string() + "\"\n"),
+                             SensorEnv{&clock, nullptr, &tl});
+  EXPECT_EQ(tl.members(), 2u);
+  s->start();
+  Reading rd;
+  ReadStatus r;
+  std::vector<Reading> got;
+  while ((r = s->read(clock.now_ns() + 1'000'000'000, rd)) != ReadStatus::end_of_data) {
+    if (r == ReadStatus::ok) got.push_back(rd);
+  }
+  ASSERT_EQ(got.size(), 120u);
+  EXPECT_EQ(got[0].sample.t_ns, 1'010'000'000);  // the recorded 10 ms after the camera's origin
+  EXPECT_EQ(got[100].sample.t_ns, 1'010'000'000 + 200'000'000 + 30'000'000);
+  EXPECT_EQ(s->counters().stale, 1u);  // only the recorded gap: not stale before the first sample
+  s->stop();
+
+  // Started again while the time base plays on: it rejoins where the base is (sample 50).
+  clock.set(tl.to_clock(7'100'000'000) - 1);
+  s->start();
+  while ((r = s->read(clock.now_ns() + 1'000'000'000, rd)) != ReadStatus::ok)
+    ASSERT_NE(r, ReadStatus::end_of_data);
+  EXPECT_EQ(rd.sample.t_ns, tl.to_clock(7'100'000'000));
+  EXPECT_DOUBLE_EQ(rd.sample.w[0], 0.50);
+  clock.set(tl.to_clock(8'000'000'000));  // past the end, no loop: nothing more
+  s->stop();
+  s->start();
+  EXPECT_EQ(s->read(clock.now_ns() + 1'000'000'000, rd), ReadStatus::end_of_data);
+}
+
+TEST(ReplaySession, StartDelayHoldsTheFirstSampleBackWithoutStaleness) {
+  TempDir tmp;
+  const auto dir = write_import_dir(tmp.path());
+  ManualClock clock(1'000'000'000);
+  auto s = make_force_sensor("replay", toml::parse("path = \"" + dir.string() + "\"\nstart_delay_s = 0.5\n"),
+                             SensorEnv{&clock, nullptr});
+  s->start();
+  Reading rd;
+  ReadStatus r;
+  int timeouts = 0;
+  while ((r = s->read(clock.now_ns() + 100'000'000, rd)) != ReadStatus::ok) {
+    EXPECT_EQ(r, ReadStatus::timeout);
+    ++timeouts;
+  }
+  EXPECT_EQ(rd.sample.t_ns, 1'500'000'000);
+  EXPECT_EQ(timeouts, 4);  // deadlines 1.1 .. 1.4 s
+  EXPECT_EQ(s->counters().stale, 0u);
+  EXPECT_NE(what_of([&] {
+              make_force_sensor("replay", toml::parse("path = \"" + dir.string() + "\"\nstart_delay_s = -1\n"),
+                                SensorEnv{&clock, nullptr});
+            }).find("force.replay.start_delay_s"),
+            std::string::npos);
 }
 
 TEST(ReplaySession, MissingPathIsAClearError) {
