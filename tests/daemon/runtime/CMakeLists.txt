@@ -30,6 +30,14 @@ endforeach()
 # fixtures cannot starve it (a 130 ms stall of the estimator overflows its frame queue).
 set_tests_properties(nailforced_SoakTest PROPERTIES RUN_SERIAL ON)
 
+# Issue 15 item 10: a phantom session replayed through nailforced (camera and force replay on
+# one time base) reproduces its own pairing and `nailforce predict`'s forces. Alone: frames
+# are matched by id, but a starved estimator would drop some.
+add_test(NAME nailforced_replay
+  COMMAND python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_replay.py $<TARGET_FILE:nailforced> $<TARGET_FILE:nailforce>
+          $<TARGET_FILE:nailforce-phantom> ${CMAKE_SOURCE_DIR})
+set_tests_properties(nailforced_replay PROPERTIES TIMEOUT 180 RUN_SERIAL ON)
+
 # Access control with real users and groups (as root; skipped otherwise).
 add_test(NAME nailforced_AccessTest
   COMMAND python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_access.py $<TARGET_FILE:nailforced> ${NF_DAEMON_TEST_DIR}/model.h5
