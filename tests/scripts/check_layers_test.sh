@@ -30,16 +30,16 @@ python3 "$check" --root "$work/t" >/dev/null || { echo "FAIL: a clean tree is re
 echo "ok: a downward include passes"
 
 fresh; echo '#include "daemon/runtime/daemon.h"' >> "$work/t/estimator/x.cpp"
-expect_fail "upward include" "estimator/x.cpp (layer estimator, rank 2) includes daemon/runtime/daemon.h (layer runtime, rank 7): upward"
+expect_fail "upward include" "estimator/x.cpp (layer estimator, rank 2) includes daemon/runtime/daemon.h (layer runtime, rank 8): upward"
 
 fresh; echo '#include "drivers/camera/camera.h"' >> "$work/t/drivers/force/b.cpp"
-expect_fail "sideways include" "drivers/force/b.cpp (layer force, rank 3) includes drivers/camera/camera.h (layer camera, rank 3): sideways"
+expect_fail "sideways include" "drivers/force/b.cpp (layer force, rank 4) includes drivers/camera/camera.h (layer camera, rank 4): sideways"
 
 fresh; echo '#include "daemon/sim/sim_rig.h"' >> "$work/t/daemon/runtime/c.cpp"
-expect_fail "forbidden include" "daemon/runtime/c.cpp (layer runtime, rank 7) includes daemon/sim/sim_rig.h (layer sim, rank 6): forbidden"
+expect_fail "forbidden include" "daemon/runtime/c.cpp (layer runtime, rank 8) includes daemon/sim/sim_rig.h (layer sim, rank 7): forbidden"
 
 fresh; echo '#include "control/controller.h"' >> "$work/t/control/safety/supervisor.cpp"
-expect_fail "supervisor includes the controller" "control/safety/supervisor.cpp (layer safety, rank 4) includes control/controller.h (layer control, rank 5): forbidden"
+expect_fail "supervisor includes the controller" "control/safety/supervisor.cpp (layer safety, rank 5) includes control/controller.h (layer control, rank 6): forbidden"
 
 fresh; echo '#include "daemon/runtime/daemon.h"' >> "$work/t/estimator/x.cpp"
 echo 'estimator/x.cpp -> daemon/runtime/daemon.h' > "$work/t/scripts/layers-baseline.txt"
