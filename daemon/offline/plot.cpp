@@ -9,6 +9,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "estimator/error.h"
+#include "estimator/output_files.h"
 
 namespace nf::offline {
 
@@ -143,7 +144,11 @@ cv::Mat render_plots(const std::vector<Axes>& panels, int columns, int panel_w, 
 }
 
 void save_png(const std::filesystem::path& file, const cv::Mat& bgr) {
-  if (!cv::imwrite(file.string(), bgr)) throw Error(file.string() + ": cannot write PNG");
+  // Encoded in memory and written with every write checked: imwrite's stdio buffer can
+  // lose the end of a file on a full disk without an error.
+  std::vector<uchar> png;
+  if (!cv::imencode(".png", bgr, png)) throw Error(file.string() + ": cannot encode PNG");
+  out::write_text_file(file, std::string(png.begin(), png.end()));
 }
 
 }  // namespace nf::offline

@@ -1,14 +1,15 @@
 #include "daemon/offline/report.h"
 
-#include <unistd.h>
-
 #include <cmath>
 #include <cstdio>
-#include <fstream>
+#include <set>
+#include <sstream>
 
 #include "daemon/offline/plot.h"
 #include "daemon/offline/tracking.h"
 #include "estimator/error.h"
+#include "estimator/output_files.h"
+#include "nailforce/version.h"
 
 namespace nf::offline {
 
@@ -46,14 +47,32 @@ std::string rms_table(const Validation& v, const std::string& title) {
   return s;
 }
 
+const out::DirKind& report_dir_kind() {
+  static const out::DirKind kind{
+      "report", ".nailforce-report",
+      nlohmann::json{{"format", "nailforce-report"},
+                     {"format_version", 1},
+                     {"software_version", NF_VERSION},
+                     {"note", "written by nailforce report (or a calibration run); replaced only while this "
+                              "directory holds nothing but the report's own files"}}
+              .dump(2) +
+          "\n",
+      [](const std::filesystem::path& rel, bool is_dir) {
+        static const std::set<std::string> files = {
+            "index.html",   "report.md",    "rms.json",          "fx.png",        "fy.png",
+            "fz.png",       "scatter.png",  "tracking.json",     "tracking.png",  "tracking_zoom.png",
+            "setpoints.png", "resolution.json", "resolution.png"};
+        return !is_dir && !rel.has_parent_path() && files.count(rel.string()) > 0;
+      }};
+  return kind;
+}
+
+void check_report_dir(const std::filesystem::path& dir) { out::check_replaceable_dir(dir, report_dir_kind()); }
+
 void write_report(const std::filesystem::path& dir, const ModelFile& model, const Validation& v,
                   const std::string& session_path, const std::string& model_path,
                   const std::filesystem::path& tick_log, const ResolutionStudy* resolution) {
-  namespace fs = std::filesystem;
-  const fs::path tmp = dir.string() + ".tmp-" + std::to_string(getpid());
-  fs::remove_all(tmp);
-  fs::create_directories(tmp);
-  try {
+  out::write_dir_atomically(dir, report_dir_kind(), [&](const std::filesystem::path& tmp) {
     const Eigen::Index n = Eigen::Index(v.n);
     std::vector<double> idx(static_cast<size_t>(n));
     for (Eigen::Index i = 0; i < n; ++i) idx[size_t(i)] = double(i);
@@ -90,14 +109,23 @@ void write_report(const std::filesystem::path& dir, const ModelFile& model, cons
     j["session"] = session_path;
     j["method"] = model.method;
     j["resolution"] = std::to_string(model.model.rows) + "x" + std::to_string(model.model.cols);
-    std::ofstream(tmp / "rms.json") << j.dump(2) << "\n";
+    out::write_text_file(tmp / "rms.json", j.dump(2) + "\n");
 
     // Force tracking of the calibration run that recorded the session.
     std::string tracking_md, tracking_html;
     if (!tick_log.empty()) {
+      // A tick log that cannot be read or analysed is reported in the report; a failure to
+      // write (a full disk) fails the report.
+      std::vector<TickRow> ticks;
+      TrackingSummary ts;
+      std::string unavailable;
       try {
-        const std::vector<TickRow> ticks = read_tick_log(tick_log);
-        const TrackingSummary ts = analyse_tracking(ticks);
+        ticks = read_tick_log(tick_log);
+        ts = analyse_tracking(ticks);
+      } catch (const std::exception& e) {
+        unavailable = e.what();
+      }
+      if (unavailable.empty()) {
         write_tracking_plots(tmp, ticks, ts);
         nlohmann::json tj = {{"tick_log", tick_log.string()},
                              {"setpoints", ts.setpoints.size()},
@@ -112,20 +140,20 @@ void write_report(const std::filesystem::path& dir, const ModelFile& model, cons
                              {"unsettled", ts.unsettled}};
         for (auto it = tj.begin(); it != tj.end(); ++it)
           if (it->is_number_float() && !std::isfinite(it->get<double>())) *it = nullptr;
-        std::ofstream(tmp / "tracking.json") << tj.dump(2) << "\n";
+        out::write_text_file(tmp / "tracking.json", tj.dump(2) + "\n");
         tracking_md = "\n## Force tracking\n\n" + tracking_table(ts) +
                       "\n![tracking](tracking.png)\n![first setpoints](tracking_zoom.png)\n![per setpoint](setpoints.png)\n";
         tracking_html = "<h2>Force tracking</h2><pre>" + tracking_table(ts) +
                         "</pre><img src=tracking.png><br><img src=tracking_zoom.png><br><img src=setpoints.png>\n";
-      } catch (const std::exception& e) {
-        tracking_md = std::string("\n## Force tracking\n\nnot available: ") + e.what() + "\n";
-        tracking_html = std::string("<h2>Force tracking</h2><p>not available: ") + e.what() + "</p>\n";
+      } else {
+        tracking_md = "\n## Force tracking\n\nnot available: " + unavailable + "\n";
+        tracking_html = "<h2>Force tracking</h2><p>not available: " + unavailable + "</p>\n";
       }
     }
     // Accuracy against the registered size, refitted on the calibration session.
     std::string resolution_md, resolution_html;
     if (resolution) {
-      std::ofstream(tmp / "resolution.json") << to_json(*resolution).dump(2) << "\n";
+      out::write_text_file(tmp / "resolution.json", to_json(*resolution).dump(2) + "\n");
       const std::string rt = resolution_table(*resolution);
       if (!resolution->points.empty()) plot_resolution(*resolution, tmp / "resolution.png");
       const std::string img = resolution->points.empty() ? "" : "resolution.png";
@@ -137,7 +165,7 @@ void write_report(const std::filesystem::path& dir, const ModelFile& model, cons
                         (img.empty() ? "" : "<img src=resolution.png>") + "\n";
     }
     const std::string table = rms_table(v, "Validation of " + model_path + " on " + session_path);
-    std::ofstream md(tmp / "report.md");
+    std::ostringstream md;
     md << "# nailforce validation report\n\n"
        << "- model: `" << model_path << "` (method " << model.method << ", " << model.model.rows << "x"
        << model.model.cols << ", fitted on " << model.model.n_samples << " frames)\n"
@@ -147,7 +175,8 @@ void write_report(const std::filesystem::path& dir, const ModelFile& model, cons
        << table << "\n"
        << "![fx](fx.png)\n![fy](fy.png)\n![fz](fz.png)\n![scatter](scatter.png)\n" << tracking_md
        << resolution_md;
-    std::ofstream html(tmp / "index.html");
+    out::write_text_file(tmp / "report.md", md.str());
+    std::ostringstream html;
     html << "<!doctype html><meta charset=utf-8><title>nailforce report</title>"
             "<style>body{font-family:sans-serif;margin:2em}td,th{padding:2px 10px;text-align:right}"
             "</style><h1>nailforce validation report</h1><p>model <code>" << model_path
@@ -162,12 +191,8 @@ void write_report(const std::filesystem::path& dir, const ModelFile& model, cons
     }
     html << "</table><img src=fx.png><br><img src=fy.png><br><img src=fz.png><br><img src=scatter.png>\n"
          << tracking_html << resolution_html;
-  } catch (...) {
-    fs::remove_all(tmp);
-    throw;
-  }
-  fs::remove_all(dir);
-  fs::rename(tmp, dir);
+    out::write_text_file(tmp / "index.html", html.str());
+  });
 }
 
 }  // namespace nf::offline

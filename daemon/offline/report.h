@@ -8,6 +8,9 @@
 
 namespace nf::offline {
 
+// Refuses (nf::Error) a DIR write_report would refuse; for checking before the long work.
+void check_report_dir(const std::filesystem::path& dir);
+
 // The RMS table as printed on a terminal (and in report.md).
 std::string rms_table(const Validation& v, const std::string& title);
 
@@ -17,7 +20,10 @@ std::string rms_table(const Validation& v, const std::string& title);
 // log that cannot be read is reported in the report, not thrown.
 // With a resolution study (daemon/offline/resolution.h) also its section: the table,
 // resolution.json, resolution.png.
-// Builds it in "DIR.tmp-<pid>" and renames it into place (replacing an older report).
+// Builds it in "DIR.tmp-<pid>" and swaps it into place. DIR must be new, empty, or hold only
+// an earlier report (its marker file ".nailforce-report" and the report's own files); any
+// other DIR is refused (nf::Error naming it and why) and nothing in it is deleted. An
+// interrupted or failed write leaves DIR as it was and no temporary.
 void write_report(const std::filesystem::path& dir, const ModelFile& model, const Validation& v,
                   const std::string& session_path, const std::string& model_path,
                   const std::filesystem::path& tick_log = {}, const ResolutionStudy* resolution = nullptr);

@@ -6,7 +6,7 @@ add_library(nf_phantom
 )
 target_include_directories(nf_phantom PUBLIC ${NF_INCLUDE_ROOT})
 target_link_libraries(nf_phantom
-  PUBLIC Eigen3::Eigen ${OpenCV_LIBS} nlohmann_json::nlohmann_json
+  PUBLIC Eigen3::Eigen ${OpenCV_LIBS} nlohmann_json::nlohmann_json nf_output_files
   PRIVATE nf_warnings Threads::Threads)
 
 add_executable(nailforce-phantom main.cpp)

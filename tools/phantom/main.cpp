@@ -9,6 +9,7 @@
 #include <CLI/CLI.hpp>
 
 #include "estimator/error.h"
+#include "estimator/output_files.h"
 #include "tools/phantom/phantom.h"
 
 namespace {
@@ -36,7 +37,7 @@ int main(int argc, char** argv) {
   bool no_pose = false, force = false, quiet = false;
 
   CLI::App app{"nailforce-phantom: synthetic fingernail-coloration sessions (import format)"};
-  app.add_option("-o,--out", out_dir, "Output directory (written as DIR.tmp, then renamed)")->required();
+  app.add_option("-o,--out", out_dir, "Output directory (written as DIR.tmp-PID, then renamed)")->required();
   app.add_option("--subject", o.subject, "Subject index (finger anatomy and physiology)")->capture_default_str();
   app.add_option("--subject-seed", o.subject_seed, "Population seed for the subject")->capture_default_str();
   app.add_option("--seed", o.seed, "Session seed (noise, pose, lighting, order)")->capture_default_str();
@@ -67,10 +68,11 @@ int main(int argc, char** argv) {
   app.add_option("--per-class", o.frames_per_class, "Frames per class per recording")->capture_default_str();
   app.add_option("--png-compression", o.png_compression, "PNG compression level 0-9")->capture_default_str();
   app.add_option("--threads", o.threads, "Render threads")->capture_default_str();
-  app.add_flag("--force", force, "Replace an existing output directory");
+  app.add_flag("--force", force, "Replace an existing output directory that holds only an earlier phantom session");
   app.add_flag("-q,--quiet", quiet, "No progress output");
 
   CLI11_PARSE(app, argc, argv);
+  nf::out::remove_temporaries_on_signals();  // Ctrl-C leaves no DIR.tmp-<pid> behind
 
   try {
     o.size = parse_size(size);

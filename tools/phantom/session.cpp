@@ -4,7 +4,6 @@
 #include <cmath>
 #include <cstdio>
 #include <exception>
-#include <fstream>
 #include <mutex>
 #include <thread>
 
@@ -13,6 +12,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "estimator/error.h"
+#include "estimator/output_files.h"
 #include "nailforce/version.h"
 #include "tools/phantom/phantom.h"
 #include "tools/phantom/rng.h"
@@ -186,10 +186,30 @@ Plan direction_plan(const SessionOptions& o, std::mt19937_64& g) {
   return {Schedule(std::move(knots), std::move(sp), std::move(holds)), std::move(frames)};
 }
 
-void write_text(const fs::path& p, const std::string& s) {
-  std::ofstream out(p, std::ios::binary);
-  out << s;
-  if (!out) bad("cannot write " + p.string());
+void write_text(const fs::path& p, const std::string& s) { out::write_text_file(p, s); }
+
+// What nailforce-phantom writes: the only things `--force` may replace (issue 15).
+bool phantom_entry(const fs::path& rel, bool is_dir) {
+  static const char* files[] = {"frames.csv", "forces.csv", "labels.csv", "phantom_truth.csv", "meta.json"};
+  const std::string r = rel.string();
+  if (is_dir) return r == "frames";
+  for (const char* f : files)
+    if (r == f) return true;
+  // frames/NNNNNN.png
+  const std::string name = rel.filename().string();
+  return rel.parent_path() == "frames" && name.size() == 10 && name.compare(6, 4, ".png") == 0 &&
+         std::all_of(name.begin(), name.begin() + 6, [](char c) { return c >= '0' && c <= '9'; });
+}
+
+const out::DirKind& phantom_dir_kind() {
+  static const out::DirKind kind{
+      "phantom session", ".nailforce-phantom",
+      std::string("{\"format\": \"nailforce-phantom\", \"software_version\": \"") + NF_VERSION +
+          "\", \"note\": \"nailforce-phantom --force replaces this directory only while it holds nothing "
+          "but the phantom's own files\"}\n",
+      phantom_entry,
+      false};  // outputs from before the marker: recognised by their files alone
+  return kind;
 }
 
 nlohmann::json region_json(const RegionResponse& r) {
@@ -396,169 +416,164 @@ cv::Mat render_frame(const Renderer& renderer, const Session& s, size_t i, const
 void write_import_dir(const SessionOptions& o, const fs::path& dir, const Progress& progress,
                       bool overwrite) {
   if (dir.empty()) bad("output directory not given");
-  const Session s = simulate(o);
-  const fs::path target = dir.has_filename() ? dir : dir.parent_path();
-  if (fs::exists(target) && !overwrite)
-    bad("output directory " + target.string() + " already exists (use --force to replace it)");
-  const fs::path tmp = target.string() + ".tmp";
   std::error_code ec;
-  fs::remove_all(tmp, ec);
-  if (!fs::create_directories(tmp / "frames", ec) || ec)
-    bad("cannot create " + (tmp / "frames").string() + ": " + ec.message());
+  if (fs::exists(fs::symlink_status(dir, ec)) && !overwrite)
+    bad("output directory " + dir.string() + " already exists (use --force to replace it)");
+  out::check_replaceable_dir(dir, phantom_dir_kind());  // before the simulation, not after it
+  const Session s = simulate(o);
+  out::write_dir_atomically(dir, phantom_dir_kind(), [&](const fs::path& tmp) {
+    if (!fs::create_directory(tmp / "frames", ec))
+      bad("cannot create " + (tmp / "frames").string() + ": " + ec.message());
 
-  // frames.csv
-  {
-    std::string out = "frame,t_ns\n";
-    char line[64];
-    for (size_t i = 0; i < s.frames.size(); ++i) {
-      std::snprintf(line, sizeof line, "%zu,%lld\n", i, static_cast<long long>(s.frames[i].t_ns));
-      out += line;
-    }
-    write_text(tmp / "frames.csv", out);
-  }
-  // forces.csv
-  {
-    std::string out = "t_ns,fx,fy,fz,tx,ty,tz\n";
-    out.reserve(s.forces.size() * 72);
-    char line[192];
-    for (const auto& f : s.forces) {
-      std::snprintf(line, sizeof line, "%lld,%.5f,%.5f,%.5f,%.6f,%.6f,%.6f\n",
-                    static_cast<long long>(f.t_ns), f.w[0], f.w[1], f.w[2], f.w[3], f.w[4], f.w[5]);
-      out += line;
-    }
-    write_text(tmp / "forces.csv", out);
-  }
-  // labels.csv (direction mode)
-  if (o.directions) {
-    std::string out = "frame,subject,direction\n";
-    for (size_t i = 0; i < s.frames.size(); ++i)
-      out += std::to_string(i) + "," + s.subject.id + "," +
-             kDirectionLabels[static_cast<size_t>(s.frames[i].label)] + "\n";
-    write_text(tmp / "labels.csv", out);
-  }
-  // phantom_truth.csv: per-frame ground truth for tests.
-  {
-    std::string out =
-        "frame,t_ns,setpoint,recording,fx,fy,fz,tissue_fx,tissue_fy,tissue_fz,sp_fx,sp_fy,sp_fz,"
-        "angle_deg,dx,dy,scale,light_gain\n";
-    char line[512];
-    for (size_t i = 0; i < s.frames.size(); ++i) {
-      const FrameTruth& f = s.frames[i];
-      std::snprintf(line, sizeof line,
-                    "%zu,%lld,%d,%d,%.5f,%.5f,%.5f,%.5f,%.5f,%.5f,%.5f,%.5f,%.5f,%.4f,%.6f,%.6f,%.6f,%.6f\n",
-                    i, static_cast<long long>(f.t_ns), f.setpoint_index, f.recording, f.force.x(),
-                    f.force.y(), f.force.z(), f.tissue.x(), f.tissue.y(), f.tissue.z(), f.setpoint.x(),
-                    f.setpoint.y(), f.setpoint.z(), f.pose.angle_deg, f.pose.dx, f.pose.dy,
-                    f.pose.scale, f.light_gain);
-      out += line;
-    }
-    write_text(tmp / "phantom_truth.csv", out);
-  }
-  // meta.json
-  {
-    const Subject& S = s.subject;
-    const Geometry geo = nominal_geometry(S, o.size);
-    const auto& t = o.trajectory;
-    nlohmann::json m;
-    m["generator"] = kGeneratorName;
-    m["generator_version"] = NF_VERSION;
-    m["subject"] = S.id;
-    m["subject_index"] = S.index;
-    m["subject_seed"] = S.population_seed;
-    m["finger"] = S.finger;
-    m["seed"] = o.seed;
-    m["camera"] = {{"width", o.size.width}, {"height", o.size.height},
-                   {"exposure_us", o.exposure_us}, {"fps", o.fps}, {"channel_order", "RGB"}};
-    m["frames"] = o.directions ? "directions" : to_string(o.frames);
-    m["frame_count"] = s.frames.size();
-    m["force_hz"] = o.force_hz;
-    m["force_count"] = s.forces.size();
-    m["t0_ns"] = o.t0_ns;
-    m["duration_s"] = s.duration_s;
-    m["trajectory"] = {{"kind", o.custom_setpoints.empty() ? to_string(t.kind) : "custom"},
-                       {"order", to_string(t.order)}, {"df", t.df}, {"df_used", s.df_used},
-                       {"mu", t.mu}, {"fz_min", t.fz_min}, {"fz_max", t.fz_max},
-                       {"fs_max", t.fs_max}, {"points", t.points}, {"grid_size", s.grid_size},
-                       {"setpoints", s.setpoints.size()}, {"hold_s", t.hold_s},
-                       {"ramp_s", t.ramp_s}, {"lead_in_s", t.lead_in_s}, {"tail_s", t.tail_s}};
-    if (o.directions)
-      m["directions"] = {{"recordings", o.recordings}, {"frames_per_class", o.frames_per_class},
-                         {"labels", kDirectionLabels}};
-    m["pose_jitter"] = {{"enabled", o.pose_jitter}, {"rot_sd_deg", o.rot_sd_deg},
-                        {"rot_clamp_deg", o.rot_clamp_deg}, {"trans_sd_frac_width", o.trans_sd_frac},
-                        {"trans_clamp_frac_width", o.trans_clamp_frac}, {"tau_s", o.pose_tau_s}};
-    m["noise"] = {{"camera", o.camera_noise ? "sd = sqrt(0.9 + 0.006*I) DN" : "off"},
-                  {"sensor_noise_n", o.sensor_noise_n}, {"ripple_n", o.ripple_n},
-                  {"controller_tau_s", o.controller_tau_s}, {"light_drift", o.light_drift},
-                  {"pulse", o.pulse}};
-    m["truth"] = {
-        {"tau_s", S.tau_s},
-        {"heart_rate_hz", S.heart_rate_hz},
-        {"pulse_amp", S.pulse_amp},
-        {"half_width_px", geo.half_width_px},
-        {"tip_px", {geo.tip_px.x, geo.tip_px.y}},
-        {"nail_center_px", {geo.nail_center_px.x, geo.nail_center_px.y}},
-        {"finger_width_frac", S.finger_width_frac},
-        {"nail_half_width", S.nail_half_width},
-        {"nail_half_length", S.nail_half_length},
-        {"nail_center_v", S.nail_center_v},
-        {"skin_rgb", S.skin_rgb},
-        {"background_dn", S.background_dn},
-        {"channel_gain", S.channel_gain},
-        {"distal", region_json(S.distal)},
-        {"middle", region_json(S.middle)},
-        {"skin", region_json(S.skin)},
-        {"proximal_skin", region_json(S.proximal_skin)},
-        {"shear_x_amp_dn", S.shear_x_amp_dn},
-        {"shear_y_amp_dn", S.shear_y_amp_dn},
-        {"shear_x_scale_n", S.shear_x_scale_n},
-        {"shear_y_scale_n", S.shear_y_scale_n},
-    };
-    write_text(tmp / "meta.json", m.dump(2) + "\n");
-  }
-
-  // Frames, rendered in parallel (each frame has its own noise seed: deterministic).
-  const Renderer renderer(s.subject, o.size);
-  const std::vector<int> png{cv::IMWRITE_PNG_COMPRESSION, o.png_compression};
-  std::atomic<size_t> next{0}, done{0};
-  std::atomic<bool> failed{false};
-  std::exception_ptr error;
-  std::mutex mu;
-  auto worker = [&] {
-    try {
-      for (size_t i = next++; i < s.frames.size() && !failed; i = next++) {
-        const cv::Mat rgb = render_frame(renderer, s, i, o);
-        cv::Mat bgr;
-        cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
-        char name[32];
-        std::snprintf(name, sizeof name, "%06zu.png", i);
-        const fs::path p = tmp / "frames" / name;
-        if (!cv::imwrite(p.string(), bgr, png)) bad("cannot write " + p.string());
-        const size_t d = ++done;
-        if (progress) {
-          std::lock_guard lock(mu);
-          progress(d, s.frames.size());
-        }
+    // frames.csv
+    {
+      std::string out = "frame,t_ns\n";
+      char line[64];
+      for (size_t i = 0; i < s.frames.size(); ++i) {
+        std::snprintf(line, sizeof line, "%zu,%lld\n", i, static_cast<long long>(s.frames[i].t_ns));
+        out += line;
       }
-    } catch (...) {
-      std::lock_guard lock(mu);
-      if (!error) error = std::current_exception();
-      failed = true;
+      write_text(tmp / "frames.csv", out);
     }
-  };
-  const int n_threads = std::min<int>(o.threads, static_cast<int>(std::max<size_t>(1, s.frames.size())));
-  std::vector<std::thread> pool;
-  for (int i = 1; i < n_threads; ++i) pool.emplace_back(worker);
-  worker();
-  for (auto& th : pool) th.join();
-  if (error) {
-    fs::remove_all(tmp, ec);
-    std::rethrow_exception(error);
-  }
+    // forces.csv
+    {
+      std::string out = "t_ns,fx,fy,fz,tx,ty,tz\n";
+      out.reserve(s.forces.size() * 72);
+      char line[192];
+      for (const auto& f : s.forces) {
+        std::snprintf(line, sizeof line, "%lld,%.5f,%.5f,%.5f,%.6f,%.6f,%.6f\n",
+                      static_cast<long long>(f.t_ns), f.w[0], f.w[1], f.w[2], f.w[3], f.w[4], f.w[5]);
+        out += line;
+      }
+      write_text(tmp / "forces.csv", out);
+    }
+    // labels.csv (direction mode)
+    if (o.directions) {
+      std::string out = "frame,subject,direction\n";
+      for (size_t i = 0; i < s.frames.size(); ++i)
+        out += std::to_string(i) + "," + s.subject.id + "," +
+               kDirectionLabels[static_cast<size_t>(s.frames[i].label)] + "\n";
+      write_text(tmp / "labels.csv", out);
+    }
+    // phantom_truth.csv: per-frame ground truth for tests.
+    {
+      std::string out =
+          "frame,t_ns,setpoint,recording,fx,fy,fz,tissue_fx,tissue_fy,tissue_fz,sp_fx,sp_fy,sp_fz,"
+          "angle_deg,dx,dy,scale,light_gain\n";
+      char line[512];
+      for (size_t i = 0; i < s.frames.size(); ++i) {
+        const FrameTruth& f = s.frames[i];
+        std::snprintf(line, sizeof line,
+                      "%zu,%lld,%d,%d,%.5f,%.5f,%.5f,%.5f,%.5f,%.5f,%.5f,%.5f,%.5f,%.4f,%.6f,%.6f,%.6f,%.6f\n",
+                      i, static_cast<long long>(f.t_ns), f.setpoint_index, f.recording, f.force.x(),
+                      f.force.y(), f.force.z(), f.tissue.x(), f.tissue.y(), f.tissue.z(), f.setpoint.x(),
+                      f.setpoint.y(), f.setpoint.z(), f.pose.angle_deg, f.pose.dx, f.pose.dy,
+                      f.pose.scale, f.light_gain);
+        out += line;
+      }
+      write_text(tmp / "phantom_truth.csv", out);
+    }
+    // meta.json
+    {
+      const Subject& S = s.subject;
+      const Geometry geo = nominal_geometry(S, o.size);
+      const auto& t = o.trajectory;
+      nlohmann::json m;
+      m["generator"] = kGeneratorName;
+      m["generator_version"] = NF_VERSION;
+      m["subject"] = S.id;
+      m["subject_index"] = S.index;
+      m["subject_seed"] = S.population_seed;
+      m["finger"] = S.finger;
+      m["seed"] = o.seed;
+      m["camera"] = {{"width", o.size.width}, {"height", o.size.height},
+                     {"exposure_us", o.exposure_us}, {"fps", o.fps}, {"channel_order", "RGB"}};
+      m["frames"] = o.directions ? "directions" : to_string(o.frames);
+      m["frame_count"] = s.frames.size();
+      m["force_hz"] = o.force_hz;
+      m["force_count"] = s.forces.size();
+      m["t0_ns"] = o.t0_ns;
+      m["duration_s"] = s.duration_s;
+      m["trajectory"] = {{"kind", o.custom_setpoints.empty() ? to_string(t.kind) : "custom"},
+                         {"order", to_string(t.order)}, {"df", t.df}, {"df_used", s.df_used},
+                         {"mu", t.mu}, {"fz_min", t.fz_min}, {"fz_max", t.fz_max},
+                         {"fs_max", t.fs_max}, {"points", t.points}, {"grid_size", s.grid_size},
+                         {"setpoints", s.setpoints.size()}, {"hold_s", t.hold_s},
+                         {"ramp_s", t.ramp_s}, {"lead_in_s", t.lead_in_s}, {"tail_s", t.tail_s}};
+      if (o.directions)
+        m["directions"] = {{"recordings", o.recordings}, {"frames_per_class", o.frames_per_class},
+                           {"labels", kDirectionLabels}};
+      m["pose_jitter"] = {{"enabled", o.pose_jitter}, {"rot_sd_deg", o.rot_sd_deg},
+                          {"rot_clamp_deg", o.rot_clamp_deg}, {"trans_sd_frac_width", o.trans_sd_frac},
+                          {"trans_clamp_frac_width", o.trans_clamp_frac}, {"tau_s", o.pose_tau_s}};
+      m["noise"] = {{"camera", o.camera_noise ? "sd = sqrt(0.9 + 0.006*I) DN" : "off"},
+                    {"sensor_noise_n", o.sensor_noise_n}, {"ripple_n", o.ripple_n},
+                    {"controller_tau_s", o.controller_tau_s}, {"light_drift", o.light_drift},
+                    {"pulse", o.pulse}};
+      m["truth"] = {
+          {"tau_s", S.tau_s},
+          {"heart_rate_hz", S.heart_rate_hz},
+          {"pulse_amp", S.pulse_amp},
+          {"half_width_px", geo.half_width_px},
+          {"tip_px", {geo.tip_px.x, geo.tip_px.y}},
+          {"nail_center_px", {geo.nail_center_px.x, geo.nail_center_px.y}},
+          {"finger_width_frac", S.finger_width_frac},
+          {"nail_half_width", S.nail_half_width},
+          {"nail_half_length", S.nail_half_length},
+          {"nail_center_v", S.nail_center_v},
+          {"skin_rgb", S.skin_rgb},
+          {"background_dn", S.background_dn},
+          {"channel_gain", S.channel_gain},
+          {"distal", region_json(S.distal)},
+          {"middle", region_json(S.middle)},
+          {"skin", region_json(S.skin)},
+          {"proximal_skin", region_json(S.proximal_skin)},
+          {"shear_x_amp_dn", S.shear_x_amp_dn},
+          {"shear_y_amp_dn", S.shear_y_amp_dn},
+          {"shear_x_scale_n", S.shear_x_scale_n},
+          {"shear_y_scale_n", S.shear_y_scale_n},
+      };
+      write_text(tmp / "meta.json", m.dump(2) + "\n");
+    }
 
-  if (fs::exists(target)) fs::remove_all(target);
-  fs::rename(tmp, target, ec);
-  if (ec) bad("cannot rename " + tmp.string() + " to " + target.string() + ": " + ec.message());
+    // Frames, rendered in parallel (each frame has its own noise seed: deterministic).
+    const Renderer renderer(s.subject, o.size);
+    const std::vector<int> png{cv::IMWRITE_PNG_COMPRESSION, o.png_compression};
+    std::atomic<size_t> next{0}, done{0};
+    std::atomic<bool> failed{false};
+    std::exception_ptr error;
+    std::mutex mu;
+    auto worker = [&] {
+      try {
+        for (size_t i = next++; i < s.frames.size() && !failed; i = next++) {
+          const cv::Mat rgb = render_frame(renderer, s, i, o);
+          cv::Mat bgr;
+          cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
+          char name[32];
+          std::snprintf(name, sizeof name, "%06zu.png", i);
+          const fs::path p = tmp / "frames" / name;
+          std::vector<uchar> bytes;
+          if (!cv::imencode(".png", bgr, bytes, png)) bad("cannot encode " + p.string());
+          out::write_text_file(p, std::string(bytes.begin(), bytes.end()));  // every write checked
+          const size_t d = ++done;
+          if (progress) {
+            std::lock_guard lock(mu);
+            progress(d, s.frames.size());
+          }
+        }
+      } catch (...) {
+        std::lock_guard lock(mu);
+        if (!error) error = std::current_exception();
+        failed = true;
+      }
+    };
+    const int n_threads = std::min<int>(o.threads, static_cast<int>(std::max<size_t>(1, s.frames.size())));
+    std::vector<std::thread> pool;
+    for (int i = 1; i < n_threads; ++i) pool.emplace_back(worker);
+    worker();
+    for (auto& th : pool) th.join();
+    if (error) std::rethrow_exception(error);
+  });
 }
 
 }  // namespace nf::phantom
