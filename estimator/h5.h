@@ -34,6 +34,8 @@ class Handle {
     if (id_ >= 0 && close_) close_(id_);
     id_ = -1;
   }
+  // Gives up ownership without closing.
+  hid_t release() { return std::exchange(id_, -1); }
 
  private:
   hid_t id_ = -1;
@@ -45,14 +47,37 @@ struct File {
   Handle h;
   std::string path;
   static File create(const std::filesystem::path& p);     // truncates
-  static File open_read(const std::filesystem::path& p);  // read-only
+  static File create_in_memory(const std::filesystem::path& p);  // the core driver, no file
+  // Read-only. A file a writer left open (a recorder killed with SIGKILL: the superblock
+  // still says "open for SWMR writing") is opened as a SWMR reader, which reads what its
+  // last flush made durable; one that cannot be opened even so is named with `h5clear -s`.
+  static File open_read(const std::filesystem::path& p);
+  // Flushes and closes; throws nf::Error naming the file if that fails (a full disk), and
+  // the file stays open for abandon().
+  void close();
+  // For a file being thrown away after a failed write: points its descriptor at memory so
+  // pending writes succeed, and closes every id still open in it, so that nothing is left
+  // for libhdf5's exit (and if libhdf5 cannot close it even so, skips that exit clean-up).
+  void abandon();
   operator hid_t() const { return h.id(); }
 };
 
 // Writes PATH by `write` on a new file "PATH.tmp-<pid>" that is closed and then renamed
-// into place, so a reader never sees a half-written file; on any exception the temporary
-// is removed and the exception passes on.
-void write_atomically(const std::filesystem::path& path, const std::function<void(File&)>& write);
+// into place, so a reader never sees a half-written file; on any exception, and on
+// SIGINT/SIGTERM in programs that ask for it (estimator/output_files.h), the temporary is
+// removed, and the error passes on as an nf::Error naming PATH (not the temporary).
+// in_memory (model and atlas files): libhdf5 builds the file in memory and we write its image
+// with every write checked, so a full disk can never fail a flush inside the library (after
+// which libhdf5 1.10.8 can neither close the file nor exit without crashing). on_disk
+// (sessions, too large for memory): written in place; after a failure the file is
+// abandon()ed.
+enum class Build { in_memory, on_disk };
+void write_atomically(const std::filesystem::path& path, const std::function<void(File&)>& write,
+                      Build how = Build::in_memory);
+
+// Whether the superblock of `p` says a writer still has it open (its file-consistency
+// flags; a recorder that was killed leaves them set).
+bool left_open_for_writing(const std::filesystem::path& p);
 
 std::string where(hid_t obj);  // "file.h5:/group/name" for messages
 

@@ -5,7 +5,6 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
-#include <fstream>
 #include <limits>
 #include <mutex>
 #include <nlohmann/json.hpp>
@@ -22,6 +21,7 @@
 #include "estimator/direction/evaluation.h"
 #include "estimator/error.h"
 #include "estimator/model_file.h"
+#include "estimator/output_files.h"
 #include "estimator/pairing.h"
 #include "nailforce/version.h"
 
@@ -339,6 +339,7 @@ struct AtlasCommands::Impl {
   }
 
   int run_build() {
+    out::check_output_file(output, {sessions.begin(), sessions.end()});  // before the long work
     const RegistrationConfig rc = registration();
     const FeatureSettings fs = feature_settings(resolution);
     const TrainSettings ts = train_settings();
@@ -412,7 +413,7 @@ struct AtlasCommands::Impl {
     ax.ylim = std::make_pair(0.0, 100.0);
     ax.series = {acc};
     offline::save_png(std::filesystem::path(output) / "resolution_sweep.png", offline::render_plots({ax}, 1, 720, 420));
-    std::ofstream(std::filesystem::path(output) / "resolution_sweep.csv") << csv;
+    out::write_text_atomically(std::filesystem::path(output) / "resolution_sweep.csv", csv);
     std::printf("wrote %s/resolution_sweep.png and resolution_sweep.csv\n", output.c_str());
     return 0;
   }
@@ -456,11 +457,7 @@ struct AtlasCommands::Impl {
         }
       }
     }
-    if (!predictions.empty()) {
-      std::ofstream out(predictions);
-      out << csv;
-      if (!out.flush()) throw Error(predictions + ": cannot write");
-    }
+    if (!predictions.empty()) out::write_text_atomically(predictions, csv);
     const double accuracy = ev.overall().all.rate();
     if (json) {
       nlohmann::json j = ev.to_json();

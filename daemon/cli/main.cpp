@@ -3,12 +3,12 @@
 // Exit codes: 0 success; 1 bad input or a failed operation (the message names the file,
 // field and value); 2 usage error; 3 validation ran but exceeded a --max-rms limit;
 // 70 internal error (a bug: please report it with the message).
-#include <thread>
+#include <cmath>
 #include <cstdio>
-#include <fstream>
 #include <iostream>
 #include <optional>
 #include <regex>
+#include <thread>
 
 #include <CLI/CLI.hpp>
 
@@ -22,6 +22,7 @@
 #include "daemon/session/session.h"
 #include "estimator/error.h"
 #include "estimator/model_file.h"
+#include "estimator/output_files.h"
 #include "nailforce/version.h"
 
 namespace {
@@ -72,13 +73,14 @@ int channel_index(const std::string& s) {
   throw Error("--channel '" + s + "': expected red, green or blue");
 }
 
+void describe_session(const session::Session& s, const std::string& path) {
+  std::fprintf(stderr, "%s: %zu frames %dx%d, %zu force samples%s%s\n", path.c_str(), s.frame_count(), s.width,
+               s.height, s.forces.size(), s.subject().empty() ? "" : ", subject ", s.subject().c_str());
+}
+
 session::Session open_verbose(const std::string& path, bool quiet) {
   session::Session s = session::open_session(path);
-  if (!quiet) {
-    std::fprintf(stderr, "%s: %zu frames %dx%d, %zu force samples%s%s\n", path.c_str(), s.frame_count(),
-                 s.width, s.height, s.forces.size(), s.subject().empty() ? "" : ", subject ",
-                 s.subject().c_str());
-  }
+  if (!quiet) describe_session(s, path);
   return s;
 }
 
@@ -95,8 +97,32 @@ offline::FrameSet register_verbose(const session::Session& s, const Registration
   return fs;
 }
 
-int cmd_import(const std::string& in, const std::string& out, bool allow_uncovered, const Common& c) {
-  session::Session s = open_verbose(in, c.quiet);
+// An HDF5 session being copied: the same force range as an import directory's forces.csv.
+void check_force_range(const session::Session& s, const std::string& path, double max_force_n) {
+  static const char* axis[3] = {"fx", "fy", "fz"};
+  for (size_t i = 0; i < s.forces.size(); ++i) {
+    for (size_t k = 0; k < 3; ++k) {
+      if (std::abs(s.forces[i].w[k]) <= max_force_n) continue;
+      char b[160];
+      std::snprintf(b, sizeof b, "%s = %g N at t_ns %lld is outside the force sensor's range (|%s| <= %g N)",
+                    axis[k], s.forces[i].w[k], static_cast<long long>(s.forces[i].t_ns), axis[k], max_force_n);
+      throw Error(path + ": /forces/wrench row " + std::to_string(i) + ": " + b +
+                  "; --max-force raises the limit");
+    }
+  }
+}
+
+int cmd_import(const std::string& in, const std::string& out_path, bool allow_uncovered, double max_force_n,
+               const Common& c) {
+  out::check_output_file(out_path, {in});
+  session::Session s;
+  if (std::filesystem::is_directory(in)) {
+    s = session::read_import_dir(in, max_force_n);
+    if (!c.quiet) describe_session(s, in);
+  } else {
+    s = open_verbose(in, c.quiet);
+    check_force_range(s, in, max_force_n);
+  }
   const PairingSettings pairing = c.pairing();
   size_t uncovered = 0;
   for (size_t i = 0; i < s.frame_count(); ++i) {
@@ -111,9 +137,9 @@ int cmd_import(const std::string& in, const std::string& out, bool allow_uncover
     ++uncovered;
   }
   cli::TerminalProgress bar("importing", !c.quiet);
-  session::write_session_h5(s, out, [&](size_t d, size_t t) { bar(d, t); });
+  session::write_session_h5(s, out_path, [&](size_t d, size_t t) { bar(d, t); });
   bar.finish();
-  std::printf("wrote %s: %zu frames, %zu force samples, %zu labels%s\n", out.c_str(), s.frame_count(),
+  std::printf("wrote %s: %zu frames, %zu force samples, %zu labels%s\n", out_path.c_str(), s.frame_count(),
               s.forces.size(), s.labels.size(),
               uncovered ? (", " + std::to_string(uncovered) + " frames without force coverage").c_str() : "");
   return 0;
@@ -136,6 +162,11 @@ int main(int argc, char** argv) {
   imp->add_option("DIR", imp_in, "Import directory (or an HDF5 session to copy)")->required();
   imp->add_option("-o,--output", imp_out, "Session file to write (SESSION.h5)")->required();
   imp->add_flag("--allow-uncovered", allow_uncovered, "Keep frames whose exposure window has no force samples");
+  double max_force = session::kDefaultMaxForceN;
+  imp->add_option("--max-force", max_force,
+                  "Refuse force samples with |fx|, |fy| or |fz| above this (the sensor's range) [N]")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
   add_common(imp, c, true);
 
   // fit
@@ -206,10 +237,12 @@ int main(int argc, char** argv) {
 
   try {
     if (int rc = 0; daemon_commands.dispatch(rc)) return rc;
-    if (int rc = 0; atlas_commands.dispatch(rc)) return rc;
-    if (int rc = 0; calibrate_command.dispatch(rc)) return rc;
+    if (int rc = 0; calibrate_command.dispatch(rc)) return rc;  // has its own Ctrl-C handling
     if (int rc = 0; view_command.dispatch(rc)) return rc;
-    if (*imp) return cmd_import(imp_in, imp_out, allow_uncovered, c);
+    // The offline commands write files: Ctrl-C or SIGTERM removes their temporaries first.
+    out::remove_temporaries_on_signals();
+    if (int rc = 0; atlas_commands.dispatch(rc)) return rc;
+    if (*imp) return cmd_import(imp_in, imp_out, allow_uncovered, max_force, c);
 
     if (*fit) {
       RegistrationSettings reg;
@@ -220,6 +253,7 @@ int main(int argc, char** argv) {
       if (saturation) m.options.saturation = parse_saturation_method(*saturation), m.name += "+sat=" + *saturation;
       if (covariance) m.options.covariance = parse_covariance_method(*covariance), m.name += "+cov=" + *covariance;
       m.options.saturation_fraction = sat_fraction;
+      out::check_output_file(fit_out, {fit_in});  // before the long work, not after it
       session::Session s = open_verbose(fit_in, c.quiet);
       offline::FrameSet fs = register_verbose(s, reg, c);
       offline::FitReport fr;
@@ -240,6 +274,7 @@ int main(int argc, char** argv) {
       }
       const std::vector<int> study_sizes =
           rep_sizes.empty() ? offline::default_study_sizes() : offline::parse_study_sizes(rep_sizes);
+      if (*rep) offline::check_report_dir(rep_out);  // before the long work, not after it
       const ModelFile mf = read_model(mp);
       session::Session s = open_verbose(sp, c.quiet);
       offline::FrameSet fs = register_verbose(s, mf.registration, c);
@@ -279,33 +314,29 @@ int main(int argc, char** argv) {
     }
 
     if (*pr) {
+      out::check_output_file(pr_out, {pr_model, pr_session});  // before the long work
       const ModelFile mf = read_model(pr_model);
       session::Session s = open_verbose(pr_session, c.quiet);
       offline::FrameSet fs = register_verbose(s, mf.registration, c, true);
       Eigen::MatrixXd pf, pvar;
       Eigen::VectorXd pq;
       offline::predict_all(mf, fs, pf, pvar, nullptr, &pq);  // lag-compensated on frame streams
-      const std::string tmp = pr_out + ".tmp";
-      {
-        std::ofstream out(tmp);
-        if (!out) throw Error(pr_out + ": cannot write");
-        out << "frame,t_ns,fx,fy,fz,sd_fx,sd_fy,sd_fz,quality,measured_fx,measured_fy,measured_fz\n";
-        char line[512];
-        for (Eigen::Index i = 0; i < fs.P.rows(); ++i) {
-          const Eigen::RowVector3d sd = pvar.row(i).cwiseSqrt();
-          int n = std::snprintf(line, sizeof line, "%zu,%lld,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.3f", fs.frame[size_t(i)],
-                                static_cast<long long>(fs.t_ns[size_t(i)]), pf(i, 0), pf(i, 1), pf(i, 2), sd[0], sd[1],
-                                sd[2], pq(i));
-          if (fs.covered[size_t(i)]) {
-            std::snprintf(line + n, sizeof line - size_t(n), ",%.4f,%.4f,%.4f", fs.F(i, 0), fs.F(i, 1), fs.F(i, 2));
-          } else {
-            std::snprintf(line + n, sizeof line - size_t(n), ",,,");
-          }
-          out << line << "\n";
+      std::string csv = "frame,t_ns,fx,fy,fz,sd_fx,sd_fy,sd_fz,quality,measured_fx,measured_fy,measured_fz\n";
+      char line[512];
+      for (Eigen::Index i = 0; i < fs.P.rows(); ++i) {
+        const Eigen::RowVector3d sd = pvar.row(i).cwiseSqrt();
+        int n = std::snprintf(line, sizeof line, "%zu,%lld,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.3f", fs.frame[size_t(i)],
+                              static_cast<long long>(fs.t_ns[size_t(i)]), pf(i, 0), pf(i, 1), pf(i, 2), sd[0], sd[1],
+                              sd[2], pq(i));
+        if (fs.covered[size_t(i)]) {
+          std::snprintf(line + n, sizeof line - size_t(n), ",%.4f,%.4f,%.4f", fs.F(i, 0), fs.F(i, 1), fs.F(i, 2));
+        } else {
+          std::snprintf(line + n, sizeof line - size_t(n), ",,,");
         }
-        if (!out.flush()) throw Error(pr_out + ": write failed (disk full?)");
+        csv += line;
+        csv += "\n";
       }
-      std::filesystem::rename(tmp, pr_out);
+      out::write_text_atomically(pr_out, csv);
       std::printf("wrote %s: %lld predictions (%zu frames not registrable)\n", pr_out.c_str(),
                   static_cast<long long>(fs.P.rows()), fs.n_unregistered);
       return 0;

@@ -1,6 +1,4 @@
 // The HDF5 session file (docs/session-format.md, "Session file").
-#include <unistd.h>
-
 #include <mutex>
 
 #include "daemon/session/session.h"
@@ -17,8 +15,10 @@ constexpr const char* kFormat = "nailforce-session";
 constexpr int64_t kFormatVersion = 1;
 
 // HDF5's serial library is not thread-safe: every call through a frame store is serialised.
-std::mutex& h5_mutex() {
-  static std::mutex m;
+// Recursive: copying an HDF5 session (`nailforce import S.h5 -o T.h5`) reads its frames
+// while the write holds the lock.
+std::recursive_mutex& h5_mutex() {
+  static std::recursive_mutex m;
   return m;
 }
 
@@ -51,10 +51,10 @@ void write_session_h5(const Session& s, const std::filesystem::path& file, const
   if (!s.frames || s.frames->size() != s.frame_t_ns.size()) {
     throw Error("write_session_h5: session has no frames or a frame count mismatch");
   }
-  const auto tmp = file.string() + ".tmp-" + std::to_string(getpid());
-  try {
-    std::lock_guard lock(h5_mutex());
-    h5::File f = h5::File::create(tmp);
+  // HDF5's serial library is not thread-safe: the whole write holds the lock. The temporary
+  // is removed on errors (after abandon(): a full disk) and on SIGINT/SIGTERM.
+  std::lock_guard lock(h5_mutex());
+  h5::write_atomically(file, [&](h5::File& f) {
     h5::set_attr(f, "format", std::string(kFormat));
     h5::set_attr(f, "format_version", kFormatVersion);
     h5::set_attr(f, "software_version", std::string(NF_VERSION));
@@ -112,11 +112,7 @@ void write_session_h5(const Session& s, const std::filesystem::path& file, const
       h5::write_vector(labels, "subject", subj);
       h5::write_vector(labels, "direction", dir);
     }
-  } catch (...) {
-    std::filesystem::remove(tmp);
-    throw;
-  }
-  std::filesystem::rename(tmp, file);
+  }, h5::Build::on_disk);
 }
 
 Session read_session_h5(const std::filesystem::path& file) {
