@@ -1,5 +1,6 @@
 // Reading the import format (docs/session-format.md, "Import directory").
 #include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <fstream>
 #include <sstream>
@@ -44,7 +45,7 @@ class PngFrameStore final : public FrameStore {
 
 }  // namespace
 
-Session read_import_dir(const std::filesystem::path& dir) {
+Session read_import_dir(const std::filesystem::path& dir, double max_force_n) {
   if (!std::filesystem::is_directory(dir)) throw Error(dir.string() + ": not a directory");
   Session s;
   s.source = dir;
@@ -94,6 +95,15 @@ Session read_import_dir(const std::filesystem::path& dir) {
                             std::to_string(s.forces.back().t_ns) + " (expected strictly increasing)");
     }
     for (size_t k = 0; k < 6; ++k) fs.w[k] = forces.number(r, k + 1, k < 3 ? "newtons" : "newton-metres");
+    for (size_t k = 0; k < 3; ++k) {
+      if (std::abs(fs.w[k]) > max_force_n) {
+        char lim[32];
+        std::snprintf(lim, sizeof lim, "%g", max_force_n);
+        forces.fail(r, k + 1, "value '" + forces.rows[r][k + 1] + "' is outside the force sensor's range (|" +
+                                  forces.header[k + 1] + "| <= " + lim +
+                                  " N expected: a unit or export error?); --max-force raises the limit");
+      }
+    }
     s.forces.push_back(fs);
   }
 

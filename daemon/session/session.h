@@ -61,8 +61,13 @@ using Progress = std::function<void(size_t done, size_t total)>;
 // file, line and value of the first problem found.
 Session open_session(const std::filesystem::path& path);
 
-// Reads an import directory (the plain format other labs write).
-Session read_import_dir(const std::filesystem::path& dir);
+// Forces beyond a sensor's physical range are refused on reading an import directory (a
+// unit or parsing error upstream): |fx|, |fy|, |fz| at most this, in newtons by default.
+inline constexpr double kDefaultMaxForceN = 1000.0;
+
+// Reads an import directory (the plain format other labs write). Forces with a magnitude
+// above `max_force_n` are refused, naming the file, line and column.
+Session read_import_dir(const std::filesystem::path& dir, double max_force_n = kDefaultMaxForceN);
 
 // Reads an HDF5 session file written by write_session_h5 or by the daemon's recorder.
 Session read_session_h5(const std::filesystem::path& file);

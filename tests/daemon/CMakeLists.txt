@@ -1,5 +1,5 @@
 nf_add_gtest(test_session
-  SOURCES test_csv.cpp test_import_dir.cpp test_session_h5.cpp
+  SOURCES test_csv.cpp test_import_dir.cpp test_session_h5.cpp test_session_hostile.cpp test_output_files.cpp
   LIBS nf_session)
 nf_add_gtest(test_offline
   SOURCES test_plot.cpp test_tracking.cpp
@@ -19,6 +19,7 @@ set_tests_properties(cli_calibration_end_to_end PROPERTIES TIMEOUT 600)
 add_test(NAME cli_bad_input
   COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/cli_bad_input.sh $<TARGET_FILE:nailforce>)
 set_tests_properties(cli_bad_input PROPERTIES TIMEOUT 120)
+
 add_subdirectory(runtime)
 
 # Issue 8: the daemon's haptic path and the plant-backed sim contact, on a ManualClock.

@@ -45,4 +45,63 @@ test -s "$tmp/x.h5" || { echo "FAIL: --allow-uncovered wrote nothing"; fail=1; }
 expect 1 "--resolution '20by20'" -- "$nf" fit "$tmp/d" -o "$tmp/m.h5" --resolution 20by20
 expect 1 "method 'magic'" -- "$nf" fit "$tmp/d" -o "$tmp/m.h5" --method magic
 expect 1 "not an HDF5 file" -- "$nf" validate "$tmp/d/frames.csv" "$tmp/d"
+
+# Issue 15 item 7: forces beyond a sensor's range, and non-finite ones, are refused naming
+# the file, line and column; --max-force raises the limit.
+cp -r "$tmp/d" "$tmp/f"
+bad_force() { { echo 't_ns,fx,fy,fz,tx,ty,tz'; echo "0,0,0,1,0,0,0"; echo "$1"; \
+  for t in $(seq 4000000 2000000 20000000); do echo "$t,0,0,1,0,0,0"; done; } > "$tmp/f/forces.csv"; }
+bad_force "2000000,0,0,1e300,0,0,0"
+expect 1 "forces.csv:3: column 'fz': value '1e300' is outside the force sensor's range (|fz| <= 1000 N" -- \
+  "$nf" import "$tmp/f" -o "$tmp/f.h5" --allow-uncovered
+expect 0 "wrote" -- "$nf" import "$tmp/f" -o "$tmp/f.h5" --allow-uncovered --max-force 1e301
+expect 1 "forces.csv:3: column 'fz': value '1e300' is outside" -- "$nf" fit "$tmp/f" -o "$tmp/fm.h5"
+expect 1 "f.h5: /forces/wrench row 1: fz = 1e+300 N at t_ns 2000000 is outside" -- \
+  "$nf" import "$tmp/f.h5" -o "$tmp/f2.h5" --allow-uncovered
+bad_force "2000000,-1200,0,1,0,0,0"
+expect 1 "forces.csv:3: column 'fx': value '-1200' is outside" -- "$nf" import "$tmp/f" -o "$tmp/f.h5" --allow-uncovered
+for v in nan inf -inf; do
+  bad_force "2000000,0,$v,1,0,0,0"
+  expect 1 "forces.csv:3: column 'fy': value '$v' is not a finite number" -- \
+    "$nf" import "$tmp/f" -o "$tmp/f.h5" --allow-uncovered
+done
+# Item 8: frames must be lossless: a JPEG named .png is refused, naming the frame.
+cp -r "$tmp/d" "$tmp/j"
+printf '\xff\xd8\xff\xe0\x00\x10JFIF\x00' > "$tmp/j/frames/000000.png"
+expect 1 "frames/000000.png: is a JPEG image, not a PNG: frames must be lossless" -- \
+  "$nf" import "$tmp/j" -o "$tmp/j.h5" --allow-uncovered
+# Item 9: libhdf5 prints nothing of its own (a damaged frame read by a registration worker),
+# and a recording a killed writer left open is read, or named with h5clear.
+py=/usr/bin/python3
+if "$py" -c "import h5py" 2>/dev/null; then
+  cp "$tmp/x.h5" "$tmp/dmg.h5"
+  "$py" - "$tmp/dmg.h5" <<'PY'
+import sys, h5py
+with h5py.File(sys.argv[1], "r") as f:
+    c = f["frames/images"].id.get_chunk_info(0)
+with open(sys.argv[1], "r+b") as out:
+    out.seek(c.byte_offset); out.write(b"\xab" * c.size)
+PY
+  out=$("$nf" fit "$tmp/dmg.h5" -o "$tmp/dm.h5" --threads 2 2>&1)
+  grep -q "HDF5-DIAG" <<<"$out" && { echo "FAIL: libhdf5's own error stack printed: ${out:0:300}"; fail=1; }
+  grep -qF "dmg.h5:/frames/images: cannot read rows 0..1" <<<"$out" || { echo "FAIL: damaged frame: $out"; fail=1; }
+  cp "$tmp/x.h5" "$tmp/swmr.h5" && cp "$tmp/x.h5" "$tmp/open.h5"
+  "$py" - "$tmp/swmr.h5" "$tmp/open.h5" <<'PY'
+import os, sys, h5py
+for path, swmr in ((sys.argv[1], True), (sys.argv[2], False)):
+    pid = os.fork()
+    if pid == 0:  # a writer killed before closing: the superblock still says "open"
+        f = h5py.File(path, "r+", libver="latest")
+        if swmr:
+            f.swmr_mode = True
+        f.flush()
+        os._exit(0)
+    os.waitpid(pid, 0)
+PY
+  expect 0 "wrote" -- "$nf" import "$tmp/swmr.h5" -o "$tmp/swmr2.h5" --allow-uncovered
+  expect 1 "open.h5: was not closed by the program that wrote it (the recorder was killed?) and cannot be opened as it is; run \`h5clear -s $tmp/open.h5\` to mark it closed" -- \
+    "$nf" import "$tmp/open.h5" -o "$tmp/open2.h5" --allow-uncovered
+else
+  echo "skipped: the HDF5 cases (no python3-h5py)"
+fi
 exit $fail
