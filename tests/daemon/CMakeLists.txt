@@ -20,6 +20,11 @@ add_test(NAME cli_bad_input
   COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/cli_bad_input.sh $<TARGET_FILE:nailforce>)
 set_tests_properties(cli_bad_input PROPERTIES TIMEOUT 120)
 
+# Issue 15: the writing commands on a full disk, a read-only directory, an existing output and
+# SIGINT mid-write (docs/cli.md, "Writing files"). 77: the namespace cases could not run.
+add_test(NAME cli_hostile_writes
+  COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/cli_hostile_writes.sh $<TARGET_FILE:nailforce> $<TARGET_FILE:nailforce-phantom>)
+set_tests_properties(cli_hostile_writes PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 180)
 add_subdirectory(runtime)
 
 # Issue 8: the daemon's haptic path and the plant-backed sim contact, on a ManualClock.
