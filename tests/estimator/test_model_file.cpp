@@ -39,6 +39,31 @@ ModelFile sample() {
   return mf;
 }
 
+// Issue 15: -o naming a directory left "<name>.tmp-PID" behind with a message about the
+// temporary; a model is built in memory and written whole, readable by plain libhdf5.
+TEST(ModelFile, AnUnwritableTargetIsNamedAndLeavesNoTemporary) {
+  TempDir d;
+  fs::create_directories(d.p / "dir");
+  std::string e;
+  try {
+    write_model(sample(), d.p / "dir");
+  } catch (const Error& x) {
+    e = x.what();
+  }
+  EXPECT_NE(e.find((d.p / "dir").string() + ": is a directory"), std::string::npos) << e;
+  for (const auto& entry : fs::directory_iterator(d.p)) {
+    EXPECT_EQ(entry.path().filename().string().find(".tmp"), std::string::npos) << entry.path();
+  }
+  const ModelFile mf = sample();
+  write_model(mf, d.p / "m.h5");
+  EXPECT_FALSE(h5::left_open_for_writing(d.p / "m.h5"));
+  H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
+  const hid_t f = H5Fopen((d.p / "m.h5").c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);  // checksums valid
+  EXPECT_GE(f, 0);
+  if (f >= 0) H5Fclose(f);
+  EXPECT_EQ(read_model(d.p / "m.h5").model.B, mf.model.B);
+}
+
 TEST(ModelFile, LagModelIsOptionalAndRoundTrips) {
   TempDir d;
   // A file written without a lag model (as every file before issue 3) reads as τ = 0.
