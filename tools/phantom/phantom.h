@@ -312,8 +312,9 @@ cv::Mat render_frame(const Renderer& renderer, const Session& s, size_t i,
                      const SessionOptions& opt);
 
 // Write the import directory (frames/NNNNNN.png, frames.csv, forces.csv, meta.json,
-// labels.csv in direction mode, phantom_truth.csv). Writes DIR.tmp then renames.
-// Refuses an existing DIR unless `overwrite`.
+// labels.csv in direction mode, phantom_truth.csv). Writes DIR.tmp-<pid> then renames.
+// Refuses an existing DIR unless `overwrite`, and then replaces it only if it holds nothing
+// but an earlier phantom session (estimator/output_files.h).
 using Progress = std::function<void(size_t done, size_t total)>;
 void write_import_dir(const SessionOptions& opt, const std::filesystem::path& dir,
                       const Progress& progress = {}, bool overwrite = false);
