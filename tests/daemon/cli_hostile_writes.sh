@@ -7,13 +7,14 @@
 # the path given and never a temporary, that nothing that existed before changed and that
 # no temporary is left.
 #   cli_hostile_writes.sh NAILFORCE NAILFORCE_PHANTOM
-# Exit 77 (skipped) only when the namespace cases cannot run and nothing else failed.
+# Exit 77 (skipped) only when the namespace cases cannot run (no unshare -rm) and nothing else
+# failed; without strace only the SIGINT-at-the-Nth-write cases are left out (and said so).
 set -uo pipefail
 nf=$1 phantom=$2
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 cd "$tmp"
-fail=0 skipped=""
+fail=0 skipped="" skip_rc=0
 bad() { echo "FAIL: $*"; fail=1; }
 
 # Everything under DIR (names, sizes, contents): what must not change.
@@ -106,7 +107,7 @@ if unshare -rm true 2>/dev/null; then
     unset -n cmd prep size
   done
 else
-  skipped="full disk and read-only cases (unshare -rm unavailable)"
+  skipped="full disk and read-only cases (unshare -rm unavailable)" skip_rc=77
 fi
 
 # ---- an existing output -----------------------------------------------------------------
@@ -219,13 +220,13 @@ if strace -o /dev/null true 2>/dev/null; then
     unset -n cmd prep
   done
 else
-  skipped="$skipped${skipped:+; }SIGINT at a write (strace cannot trace here)"
+  skipped="$skipped${skipped:+; }SIGINT at a write (strace cannot trace here; the real Ctrl-C case ran)"
 fi
 cd "$tmp"
 
 if [ -n "$skipped" ]; then
   echo "skipped: $skipped"
-  [ "$fail" = 0 ] && exit 77
+  [ "$fail" = 0 ] && [ "$skip_rc" = 77 ] && exit 77
 fi
 [ "$fail" = 0 ] && echo "hostile writes OK"
 exit $fail
