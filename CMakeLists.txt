@@ -36,6 +36,7 @@ configure_file(cmake/version.h.in ${CMAKE_BINARY_DIR}/generated/nailforce/versio
 # Every target includes from the repository root: #include "estimator/linear_model.h".
 set(NF_INCLUDE_ROOT ${CMAKE_SOURCE_DIR} ${CMAKE_BINARY_DIR}/generated)
 
+add_subdirectory(common)
 add_subdirectory(estimator)
 add_subdirectory(tools/phantom)
 add_subdirectory(daemon)

@@ -4,7 +4,7 @@ pkg_check_modules(SYSTEMD REQUIRED IMPORTED_TARGET libsystemd)
 
 add_library(nf_sim_rig ../sim/sim_rig.cpp)
 target_include_directories(nf_sim_rig PUBLIC ${NF_INCLUDE_ROOT})
-target_link_libraries(nf_sim_rig PUBLIC nf_phantom nf_force tomlplusplus::tomlplusplus PRIVATE nf_warnings)
+target_link_libraries(nf_sim_rig PUBLIC nf_settings nf_phantom nf_force tomlplusplus::tomlplusplus PRIVATE nf_warnings)
 
 # The socket protocol's framing and request validation alone (unit tests, fuzz_protocol).
 add_library(nf_protocol request_parse.cpp)

@@ -11,6 +11,7 @@
 #include <future>
 #include <set>
 
+#include "common/settings.h"
 #include "daemon/offline/pipeline.h"
 #include "daemon/offline/plot.h"
 #include "daemon/offline/report.h"
@@ -18,7 +19,6 @@
 #include "daemon/runtime/log.h"
 #include "daemon/session/session.h"
 #include "daemon/sim/plant_contact.h"
-#include "drivers/haptic/settings.h"
 #include "estimator/error.h"
 #include "estimator/h5.h"
 #include "estimator/model_file.h"
@@ -35,32 +35,24 @@ using haptic::TrajectorySettings;
 
 CalibrationConfig parse_calibration_config(const toml::table& root) {
   CalibrationConfig c;
-  auto sub = [&](const toml::table& t, const char* key, const std::string& path) -> const toml::table& {
-    static const toml::table kEmpty;
-    const toml::node* n = t.get(key);
-    if (!n) return kEmpty;
-    if (!n->is_table()) throw Error(path + ": expected a table");
-    return *n->as_table();
-  };
-  if (const toml::node* h = root.get("haptic")) {
-    if (!h->is_table()) throw Error("haptic: expected a table");
+  Settings file(root, "");  // the top level: its tables
+  if (file.has("haptic")) {
     c.enabled = true;
-    c.haptic = *h->as_table();
-    haptic::Table tb(c.haptic, "haptic");
+    c.haptic = file.table("haptic");
+    Settings tb(c.haptic, "haptic");
     c.backend = tb.choice("backend", "sim", {"sim", "mlhi"});
     (void)tb.raw(c.backend);  // the backend's own table: read by the device factory
     c.controller = haptic::parse_controller_settings(tb.table("controller"), "haptic.controller");
     c.supervisor = haptic::parse_supervisor_settings(tb.table("supervisor"), "haptic.supervisor");
     tb.finish();
   }
-  if (const toml::node* e = root.get("estop")) {
-    if (!e->is_table()) throw Error("estop: expected a table");
+  if (file.has("estop")) {
     c.estop_configured = true;
-    c.estop = haptic::parse_estop_settings(*e->as_table(), "estop");
+    c.estop = haptic::parse_estop_settings(file.table("estop"), "estop");
   }
-  const toml::table& cal = sub(root, "calibrate", "calibrate");
+  const toml::table& cal = file.table("calibrate");
   if (!cal.empty() && !c.enabled) throw Error("calibrate: needs a [haptic] table (the device that presses the plate)");
-  haptic::Table tb(cal, "calibrate");
+  Settings tb(cal, "calibrate");
   c.trajectory = haptic::parse_trajectory_settings(tb.table("trajectory"), "calibrate.trajectory");
   c.method = tb.string("method", c.method);
   try {
@@ -79,7 +71,7 @@ CalibrationConfig parse_calibration_config(const toml::table& root) {
   }
   c.engage_s = tb.number("engage_s", c.engage_s, 0, 60);
   if (c.enabled && c.engage_s < c.controller.gain_ramp_s)
-    tb.refuse("engage_s", ">= haptic.controller.gain_ramp_s (" + haptic::fmt_number(c.controller.gain_ramp_s) + ")");
+    tb.refuse("engage_s", ">= haptic.controller.gain_ramp_s (" + fmt_number(c.controller.gain_ramp_s) + ")");
   c.preload_n = tb.number("preload_n", c.preload_n, 0, 20);
   c.break_every = int(tb.integer("break_every", c.break_every, 0, 100000));
   c.break_s = tb.number("break_s", c.break_s, 0.5, 600);
@@ -284,8 +276,8 @@ nlohmann::json Calibrator::start(const nlohmann::json& b) {
     if (!kKeys.count(k)) throw bad("calibrate_start: unknown parameter \"" + k + "\"");
   auto num = [&](const char* key, double lo, double hi, double& out) {
     if (!b.contains(key)) return;
-    if (!b[key].is_number() || !std::isfinite(b[key].get<double>()) || b[key].get<double>() < lo || b[key].get<double>() > hi)
-      throw bad(std::string("\"") + key + "\" must be a number " + haptic::fmt_number(lo) + ".." + haptic::fmt_number(hi));
+    if (!b[key].is_number() || !in_range(b[key].get<double>(), lo, hi))
+      throw bad(std::string("\"") + key + "\" must be a number " + range_text(lo, hi));
     out = b[key].get<double>();
   };
   if (active()) {

@@ -4,26 +4,15 @@
 
 #include <cstdlib>
 
+#include "common/settings.h"
 #include "drivers/camera/camera.h"
 #include "drivers/force/force_sensor.h"
-#include "drivers/force/settings.h"
 #include "drivers/haptic/haptic_device.h"
-#include "drivers/haptic/settings.h"
 #include "estimator/error.h"
 
 namespace nf::rt {
 
 namespace {
-
-using force::Settings;
-
-const toml::table& sub(const toml::table& t, const char* key, const std::string& prefix) {
-  static const toml::table kEmpty;
-  const toml::node* n = t.get(key);
-  if (n == nullptr) return kEmpty;
-  if (!n->is_table()) throw Error(prefix + key + ": expected a table");
-  return *n->as_table();
-}
 
 std::filesystem::path env_dir(const char* var, const char* suffix, const char* fallback) {
   const char* e = std::getenv(var);
@@ -82,16 +71,17 @@ DaemonConfig parse_config(const toml::table& t, const std::filesystem::path& sou
     }
     (void)v;
   }
+  Settings file(t, "");  // the top level: its tables
   {
-    Settings s(sub(t, "daemon", ""), "daemon");
+    Settings s(file.table("daemon"), "daemon");
     c.log_level = s.choice("log_level", "info", {"debug", "info", "notice", "warning", "err"});
     s.finish();
   }
   {
-    Settings s(sub(t, "control", ""), "control");
+    Settings s(file.table("control"), "control");
     c.control.rate_hz = s.number("rate_hz", 500, 1, 5000);
     c.control.rt_priority = int(s.integer("rt_priority", 80, 0, 99));
-    const toml::node* lm = sub(t, "control", "").get("lock_memory");
+    const toml::node* lm = s.raw("lock_memory");
     if (lm != nullptr && lm->is_boolean())
       c.control.lock_memory = s.boolean("lock_memory", true) ? "touched" : "off";
     else
@@ -101,7 +91,7 @@ DaemonConfig parse_config(const toml::table& t, const std::filesystem::path& sou
     s.finish();
   }
   {
-    Settings s(sub(t, "estimator", ""), "estimator");
+    Settings s(file.table("estimator"), "estimator");
     c.estimator.model = s.string("model", "");
     if (!c.estimator.model.empty())
       require_file("estimator.model", c.estimator.model,
@@ -119,7 +109,7 @@ DaemonConfig parse_config(const toml::table& t, const std::filesystem::path& sou
     s.finish();
   }
   {
-    Settings s(sub(t, "server", ""), "server");
+    Settings s(file.table("server"), "server");
     const std::string dir = s.string("runtime_dir", "");
     c.server.runtime_dir = dir.empty() ? env_dir("RUNTIME_DIRECTORY", "", "/run/nailforce")
                                        : std::filesystem::path(dir);
@@ -145,7 +135,7 @@ DaemonConfig parse_config(const toml::table& t, const std::filesystem::path& sou
     s.finish();
   }
   {
-    Settings s(sub(t, "recorder", ""), "recorder");
+    Settings s(file.table("recorder"), "recorder");
     const std::string dir = s.string("session_dir", "");
     c.recorder.session_dir = dir.empty()
                                  ? env_dir("STATE_DIRECTORY", "sessions", "/var/lib/nailforce/sessions")
@@ -157,11 +147,11 @@ DaemonConfig parse_config(const toml::table& t, const std::filesystem::path& sou
   }
   // The backends' settings, through the drivers' own parsers: what the start would refuse,
   // refused here (and so by --check), with no device opened.
-  c.camera = sub(t, "camera", "");
+  c.camera = file.table("camera");
   if (!c.camera.contains("backend")) throw Error("camera.backend: missing (e.g. \"sim\")");
   camera::check_camera_config(c.camera);
   {
-    const toml::table& f = sub(t, "force", "");
+    const toml::table& f = file.table("force");
     const toml::node* b = f.get("backend");
     if (b == nullptr || !b->is_string()) throw Error("force.backend: expected a backend name (e.g. \"sim\")");
     c.force_backend = b->as_string()->get();
@@ -171,21 +161,21 @@ DaemonConfig parse_config(const toml::table& t, const std::filesystem::path& sou
                     "' (remove it or change force.backend)");
       (void)v;
     }
-    c.force = sub(f, c.force_backend.c_str(), "force.");
+    c.force = Settings(f, "force").table(c.force_backend);
     const double sensor_hz = force::check_force_settings(c.force_backend, c.force);
     if (sensor_hz > 0 && sensor_hz + 1e-9 < c.control.rate_hz)
-      throw Error("control.rate_hz = " + haptic::fmt_number(c.control.rate_hz) + ": the force sensor (force." +
-                  c.force_backend + ") delivers only " + haptic::fmt_number(sensor_hz) + " Hz: expected at most " +
-                  haptic::fmt_number(sensor_hz) + " (the loop needs a sensor at least as fast as the loop)");
+      throw Error("control.rate_hz = " + fmt_number(c.control.rate_hz) + ": the force sensor (force." +
+                  c.force_backend + ") delivers only " + fmt_number(sensor_hz) + " Hz: expected at most " +
+                  fmt_number(sensor_hz) + " (the loop needs a sensor at least as fast as the loop)");
   }
   if (t.contains("sim")) {
     c.sim = true;
-    c.rig = sim::parse_rig_settings(sub(t, "sim", ""));
+    c.rig = sim::parse_rig_settings(file.table("sim"));
   }
   c.calibration = parse_calibration_config(t);
   if (c.calibration.enabled)
     haptic::check_haptic_settings(c.calibration.backend,
-                                  sub(c.calibration.haptic, c.calibration.backend.c_str(), "haptic."));
+                                  Settings(c.calibration.haptic, "haptic").table(c.calibration.backend));
   if (c.calibration.enabled && c.calibration.backend == "sim" && !c.sim)
     throw Error("haptic.backend = \"sim\": the simulated device presses the simulated finger: it needs the [sim] rig");
   return c;

@@ -4,13 +4,13 @@
 
 #include <opencv2/core.hpp>
 
-#include "drivers/force/settings.h"
+#include "common/settings.h"
 #include "estimator/error.h"
 
 namespace nf::sim {
 
 RigSettings parse_rig_settings(const toml::table& t) {
-  force::Settings s(t, "sim");
+  Settings s(t, "sim");
   RigSettings r;
   r.subject = int(s.integer("subject", r.subject, 0, 10000));
   r.population_seed = uint64_t(s.integer("population_seed", 0, 0, INT64_MAX));

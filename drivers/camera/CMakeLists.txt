@@ -5,7 +5,6 @@ add_library(nf_camera STATIC
   camera.cpp
   camera_base.cpp
   frame_pool.cpp
-  settings.cpp
   timestamp_mapper.cpp
   pixel_convert.cpp
   aravis_camera.cpp
@@ -15,7 +14,7 @@ add_library(nf_camera STATIC
 )
 target_include_directories(nf_camera PUBLIC ${NF_INCLUDE_ROOT})
 target_link_libraries(nf_camera
-  PUBLIC ${OpenCV_LIBS} tomlplusplus::tomlplusplus PkgConfig::ARAVIS Threads::Threads
+  PUBLIC nf_settings ${OpenCV_LIBS} tomlplusplus::tomlplusplus PkgConfig::ARAVIS Threads::Threads
   PRIVATE nf_warnings)
 
 # Replay plays recorded sessions through the session reader when it is part of the build.

@@ -9,8 +9,8 @@
 #include <cstring>
 #include <thread>
 
+#include "common/settings.h"
 #include "drivers/camera/pixel_convert.h"
-#include "drivers/camera/settings.h"
 #include "estimator/error.h"
 
 namespace nf::camera {
@@ -81,47 +81,47 @@ Plan plan_for(const AravisSettings& s) {
 }  // namespace
 
 AravisSettings parse_aravis_settings(const toml::table& t) {
-  SettingsReader r(t, kPrefix);
+  Settings r(t, kPrefix);
   AravisSettings s;
   s.address = r.string("address", "");
   s.interface_address = r.string("interface_address", "");
   s.device_id = r.string("device_id", "");
   if (s.address.empty() == s.device_id.empty())
-    r.fail(s.address.empty() ? "address" : "device_id",
+    r.refuse(s.address.empty() ? "address" : "device_id",
            "exactly one of address (GigE IPv4) or device_id (Aravis id or serial)");
-  if (!s.address.empty() && !is_ipv4(s.address)) r.fail("address", "an IPv4 address");
+  if (!s.address.empty() && !is_ipv4(s.address)) r.refuse("address", "an IPv4 address");
   if (!s.interface_address.empty() && !is_ipv4(s.interface_address))
-    r.fail("interface_address", "an IPv4 address of a local interface");
+    r.refuse("interface_address", "an IPv4 address of a local interface");
   if (!s.address.empty() && s.interface_address.empty()) {
     if (!is_loopback(s.address))
-      r.fail("interface_address",
+      r.refuse("interface_address",
              "the IPv4 address of the local interface facing the camera (needed with address)");
     s.interface_address = "127.0.0.1";
   }
   s.fps = r.number("fps", s.fps, 1, 500, "1/s");
   s.exposure_us = r.number("exposure_us", s.exposure_us, 1, 1e6, "us");
   s.gain_db = r.number("gain_db", s.gain_db, 0, 48, "dB");
-  s.white_balance = r.number_array("white_balance", 3, 0.1, 10);
+  s.white_balance = r.numbers("white_balance", 3, 0.1, 10);
   s.roi = r.int_array("roi", 4, 0, 16384);
   if (!s.roi.empty() && (s.roi[2] < 16 || s.roi[3] < 16))
-    r.fail("roi", "[x, y, width, height] with width and height >= 16 px");
+    r.refuse("roi", "[x, y, width, height] with width and height >= 16 px");
   s.pixel_format = r.choice("pixel_format", s.pixel_format,
                             {"Mono8", "Mono16", "RGB8", "BayerRG8", "BayerGR8", "BayerGB8",
                              "BayerBG8"});
   s.output = r.choice("output", s.output, {"native", "rgb", "green"});
   const FormatInfo& f = format_info(s.pixel_format);
   if (s.output == "rgb" && f.native != PixelFormat::kRgb8)
-    r.fail("output", "\"native\" or \"green\" for a " + s.pixel_format + " camera");
+    r.refuse("output", "\"native\" or \"green\" for a " + s.pixel_format + " camera");
   if (s.output == "green" && s.pixel_format == "Mono16")
-    r.fail("output", "\"native\" for a Mono16 camera");
+    r.refuse("output", "\"native\" for a Mono16 camera");
   s.buffers = int(r.integer("buffers", s.buffers, 2, 64));
   s.pool_frames = int(r.integer("pool_frames", s.pool_frames, 2, 256));
   s.packet_size = int(r.integer("packet_size", s.packet_size, 0, 16384));
-  if (s.packet_size != 0 && s.packet_size < 576) r.fail("packet_size", "0 (negotiate) or 576..16384 B");
+  if (s.packet_size != 0 && s.packet_size < 576) r.refuse("packet_size", "0 (negotiate) or 576..16384 B");
   s.packet_resend = r.boolean("packet_resend", s.packet_resend);
   s.socket_buffer_bytes = r.integer("socket_buffer_bytes", s.socket_buffer_bytes, 0, 1 << 28);
   if (s.socket_buffer_bytes != 0 && s.socket_buffer_bytes < 65536)
-    r.fail("socket_buffer_bytes", "0 (auto) or 65536..268435456 B");
+    r.refuse("socket_buffer_bytes", "0 (auto) or 65536..268435456 B");
   s.packet_timeout_ms = int(r.integer("packet_timeout_ms", s.packet_timeout_ms, 1, 1000));
   s.frame_retention_ms = int(r.integer("frame_retention_ms", s.frame_retention_ms, 10, 10000));
   s.gap_periods = int(r.integer("gap_periods", s.gap_periods, 2, 300));

@@ -4,19 +4,19 @@
 #include <cmath>
 #include <thread>
 
+#include "common/settings.h"
 #include "daemon/session/session.h"
-#include "drivers/camera/settings.h"
 #include "estimator/error.h"
 
 namespace nf::camera {
 
 ReplaySettings parse_replay_settings(const toml::table& t) {
-  SettingsReader r(t, "camera.replay");
+  Settings r(t, "camera.replay");
   ReplaySettings s;
   s.path = r.string("path", "");
-  if (s.path.empty()) r.fail("path", "a session file (*.h5) or import directory");
+  if (s.path.empty()) r.refuse("path", "a session file (*.h5) or import directory");
   s.speed = r.number("speed", s.speed, 0, 100);
-  if (s.speed > 0 && s.speed < 0.01) r.fail("speed", "0 (as fast as possible) or 0.01..100");
+  if (s.speed > 0 && s.speed < 0.01) r.refuse("speed", "0 (as fast as possible) or 0.01..100");
   s.loop = r.boolean("loop", s.loop);
   s.pool_frames = int(r.integer("pool_frames", s.pool_frames, 2, 256));
   r.finish();

@@ -2,12 +2,12 @@
 
 #include <cmath>
 
-#include "drivers/camera/settings.h"
+#include "common/settings.h"
 
 namespace nf::camera {
 
 SimSettings parse_sim_settings(const toml::table& t) {
-  SettingsReader r(t, "camera.sim");
+  Settings r(t, "camera.sim");
   SimSettings s;
   s.fps = r.number("fps", s.fps, 1, 500, "1/s");
   s.width = int(r.integer("width", s.width, 32, 8192));  // 32: the phantom renderer's least
@@ -15,7 +15,7 @@ SimSettings parse_sim_settings(const toml::table& t) {
   s.output = r.choice("output", s.output, {"rgb", "green"});
   s.exposure_us = r.number("exposure_us", s.exposure_us, 1, 1e6, "us");
   if (s.exposure_us * 1e-6 > 1.0 / s.fps)
-    r.fail("exposure_us", "at most one frame period (" + std::to_string(1e6 / s.fps) + " us)");
+    r.refuse("exposure_us", "at most one frame period (" + std::to_string(1e6 / s.fps) + " us)");
   s.pool_frames = int(r.integer("pool_frames", s.pool_frames, 2, 256));
   r.finish();
   return s;

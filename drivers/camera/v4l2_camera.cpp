@@ -13,8 +13,8 @@
 #include <cstring>
 #include <thread>
 
+#include "common/settings.h"
 #include "drivers/camera/pixel_convert.h"
-#include "drivers/camera/settings.h"
 #include "estimator/error.h"
 
 namespace nf::camera {
@@ -34,10 +34,10 @@ std::string errno_text(int err) { return std::strerror(err); }
 }  // namespace
 
 V4l2Settings parse_v4l2_settings(const toml::table& t) {
-  SettingsReader r(t, "camera.v4l2");
+  Settings r(t, "camera.v4l2");
   V4l2Settings s;
   s.device = r.string("device", s.device);
-  if (s.device.empty()) r.fail("device", "a device path such as \"/dev/video0\"");
+  if (s.device.empty()) r.refuse("device", "a device path such as \"/dev/video0\"");
   s.width = int(r.integer("width", s.width, 16, 8192));
   s.height = int(r.integer("height", s.height, 16, 8192));
   s.fps = r.number("fps", s.fps, 1, 500, "1/s");

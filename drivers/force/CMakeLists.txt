@@ -5,7 +5,6 @@ pkg_check_modules(MODBUS REQUIRED IMPORTED_TARGET libmodbus)
 add_library(nf_force
   force_sensor.cpp
   sensor_base.cpp
-  settings.cpp
   netft_rdt.cpp
   netft_sensor.cpp
   ati_can_protocol.cpp
@@ -17,7 +16,7 @@ add_library(nf_force
 )
 target_include_directories(nf_force PUBLIC ${NF_INCLUDE_ROOT})
 target_link_libraries(nf_force
-  PUBLIC Eigen3::Eigen tomlplusplus::tomlplusplus PkgConfig::MODBUS Threads::Threads
+  PUBLIC nf_settings Eigen3::Eigen tomlplusplus::tomlplusplus PkgConfig::MODBUS Threads::Threads
   PRIVATE nf_warnings)
 
 # Replay of recorded sessions reads them through nf_session (daemon/session). That target

@@ -6,8 +6,8 @@
 #include <atomic>
 #include <cstdint>
 
+#include "common/settings.h"
 #include "drivers/force/force_sensor.h"
-#include "drivers/force/settings.h"
 
 namespace nf::force {
 

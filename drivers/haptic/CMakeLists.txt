@@ -4,14 +4,13 @@
 pkg_check_modules(LIBUSB REQUIRED IMPORTED_TARGET libusb-1.0)
 
 add_library(nf_haptic_safety
-  settings.cpp
   faults.cpp
   supervisor.cpp
   estop.cpp
 )
 target_include_directories(nf_haptic_safety PUBLIC ${NF_INCLUDE_ROOT})
 target_link_libraries(nf_haptic_safety
-  PUBLIC Eigen3::Eigen tomlplusplus::tomlplusplus Threads::Threads
+  PUBLIC nf_settings Eigen3::Eigen tomlplusplus::tomlplusplus Threads::Threads
   PRIVATE PkgConfig::LIBUSB nf_warnings)
 
 add_library(nf_haptic

@@ -1,70 +1,56 @@
 #include "drivers/haptic/controller.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 
-#include "drivers/haptic/settings.h"
+#include "common/settings.h"
 #include "estimator/error.h"
 
 namespace nf::haptic {
 
 namespace {
 
-std::string shown(const Eigen::Vector3d& v) {
-  return "[" + fmt_number(v.x()) + ", " + fmt_number(v.y()) + ", " + fmt_number(v.z()) + "]";
-}
-
-[[noreturn]] void refuse(const std::string& prefix, const char* key, const std::string& value,
-                         const std::string& expected) {
-  throw Error(prefix + "." + key + " = " + value + ": expected " + expected);
-}
-
-void check_range(const std::string& prefix, const char* key, const Eigen::Vector3d& v, double lo, double hi) {
-  if (!v.allFinite() || (v.array() < lo).any() || (v.array() > hi).any())
-    refuse(prefix, key, shown(v), "each " + fmt_number(lo) + ".." + fmt_number(hi));
-}
-
-void check_range(const std::string& prefix, const char* key, double v, double lo, double hi) {
-  if (!std::isfinite(v) || v < lo || v > hi)
-    refuse(prefix, key, fmt_number(v), fmt_number(lo) + ".." + fmt_number(hi));
-}
+using CS = ControllerSettings;
+// Each number and vector setting with its key and range (the parser and validate()).
+constexpr auto kNumbers = std::to_array<Field<CS, double>>({
+    {"loop_hz", &CS::loop_hz, 10, 20000},
+    {"setpoint_rate_n_per_s", &CS::setpoint_rate_n_per_s, 0.1, 1e4},
+    {"gain_ramp_s", &CS::gain_ramp_s, 0, 60},
+});
+constexpr auto kVectors = std::to_array<Field<CS, Eigen::Vector3d>>({
+    {"kff", &CS::kff, 0, 2},
+    {"kp", &CS::kp, 0, 50},
+    {"ki", &CS::ki, 0, 1000},
+    {"kv", &CS::kv, 0, 1000},
+    {"kt", &CS::kt, 0, 1e4},
+    {"u_max_n", &CS::u_max_n, 0.1, 200},
+});
 
 }  // namespace
 
 void validate(const ControllerSettings& s, const std::string& prefix) {
-  check_range(prefix, "loop_hz", s.loop_hz, 10, 20000);
-  check_range(prefix, "kff", s.kff, 0, 2);
-  check_range(prefix, "kp", s.kp, 0, 50);
-  check_range(prefix, "ki", s.ki, 0, 1000);
-  check_range(prefix, "kv", s.kv, 0, 1000);
-  check_range(prefix, "kt", s.kt, 0, 1e4);
-  check_range(prefix, "u_max_n", s.u_max_n, 0.1, 200);
-  check_range(prefix, "setpoint_rate_n_per_s", s.setpoint_rate_n_per_s, 0.1, 1e4);
-  check_range(prefix, "gain_ramp_s", s.gain_ramp_s, 0, 60);
+  check_ranges(prefix, s, kNumbers);
+  check_ranges(prefix, s, kVectors);
+  const std::string kt = prefix + ".kt";
   for (int a = 0; a < 3; ++a) {
     if (s.ki[a] > 0 && s.kt[a] <= 0)
-      refuse(prefix, "kt", shown(s.kt), "> 0 on every axis with ki > 0 (back-calculation anti-windup)");
+      refuse_value(kt, fmt_number(s.kt), "> 0 on every axis with ki > 0 (back-calculation anti-windup)");
   }
   // Forward-Euler integration of dI/dt = −K_t I is stable only for K_t·dt < 2; keep it < 1
   // so the tracking never rings.
   if ((s.kt.array() >= s.loop_hz).any())
-    refuse(prefix, "kt", shown(s.kt), "each < loop_hz (" + fmt_number(s.loop_hz) + ") for a stable discrete integrator");
+    refuse_value(kt, fmt_number(s.kt),
+                 "each < loop_hz (" + fmt_number(s.loop_hz) + ") for a stable discrete integrator");
   if ((s.ki.array() >= 0.5 * s.loop_hz).any())
-    refuse(prefix, "ki", shown(s.ki), "each < loop_hz / 2 (" + fmt_number(0.5 * s.loop_hz) + ")");
+    refuse_value(prefix + ".ki", fmt_number(s.ki), "each < loop_hz / 2 (" + fmt_number(0.5 * s.loop_hz) + ")");
 }
 
 ControllerSettings parse_controller_settings(const toml::table& t, const std::string& prefix) {
-  Table tb(t, prefix);
+  Settings tb(t, prefix);
   ControllerSettings s;
-  s.loop_hz = tb.number("loop_hz", s.loop_hz, 10, 20000);
-  s.kff = tb.vec3("kff", s.kff, 0, 2);
-  s.kp = tb.vec3("kp", s.kp, 0, 50);
-  s.ki = tb.vec3("ki", s.ki, 0, 1000);
-  s.kv = tb.vec3("kv", s.kv, 0, 1000);
-  s.kt = tb.vec3("kt", s.kt, 0, 1e4);
-  s.u_max_n = tb.vec3("u_max_n", s.u_max_n, 0.1, 200);
-  s.setpoint_rate_n_per_s = tb.number("setpoint_rate_n_per_s", s.setpoint_rate_n_per_s, 0.1, 1e4);
-  s.gain_ramp_s = tb.number("gain_ramp_s", s.gain_ramp_s, 0, 60);
+  tb.read(s, kNumbers);
+  tb.read(s, kVectors);
   tb.finish();
   validate(s, prefix);
   return s;

@@ -6,7 +6,7 @@
 
 #include <libusb.h>
 
-#include "drivers/haptic/settings.h"
+#include "common/settings.h"
 #include "estimator/error.h"
 
 namespace nf::haptic {
@@ -14,7 +14,7 @@ namespace nf::haptic {
 // --- settings and decoding ----------------------------------------------------------------
 
 EStopSettings parse_estop_settings(const toml::table& t, const std::string& prefix) {
-  Table tb(t, prefix);
+  Settings tb(t, prefix);
   EStopSettings s;
   const std::string dev = tb.string("device", "");
   unsigned vid = 0, pid = 0;

@@ -1,8 +1,8 @@
 // The factory: backend name -> settings parser + constructor.
 #include "drivers/haptic/haptic_device.h"
 
+#include "common/settings.h"
 #include "drivers/haptic/mlhi_settings.h"
-#include "drivers/haptic/settings.h"
 #include "drivers/haptic/sim_device.h"
 #include "estimator/error.h"
 #ifdef NF_HAVE_MLHI
@@ -90,7 +90,7 @@ void check_haptic_settings(std::string_view name, const toml::table& settings) {
 }
 
 std::unique_ptr<HapticDevice> make_haptic_device(const toml::table& haptic, const HapticEnv& env) {
-  Table tb(haptic, "haptic");
+  Settings tb(haptic, "haptic");
   const std::string backend = tb.choice("backend", "sim", {"sim", "mlhi"});
   // [haptic] also holds the controller's and supervisor's tables; only ours is read here.
   return make_haptic_device(backend, tb.table(backend), env);

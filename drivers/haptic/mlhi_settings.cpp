@@ -1,11 +1,11 @@
 #include "drivers/haptic/mlhi_settings.h"
 
-#include "drivers/haptic/settings.h"
+#include "common/settings.h"
 
 namespace nf::haptic {
 
 MlhiSettings parse_mlhi_settings(const toml::table& t, const std::string& prefix) {
-  Table tb(t, prefix);
+  Settings tb(t, prefix);
   MlhiSettings s;
   s.address = tb.string("address", "");
   if (s.address.empty()) tb.refuse("address", "the Maglev controller's address, e.g. \"192.168.0.3\" (required)");

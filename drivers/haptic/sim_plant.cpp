@@ -1,40 +1,54 @@
 #include "drivers/haptic/sim_plant.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <numbers>
 
+#include "common/settings.h"
 #include "drivers/haptic/faults.h"
-#include "drivers/haptic/settings.h"
 
 namespace nf::haptic {
 
+namespace {
+
+using PS = PlantSettings;
+// Each number and vector setting with its key and range.
+constexpr auto kNumbers = std::to_array<Field<PS, double>>({
+    {"mass_kg", &PS::mass_kg, 0.05, 10},
+    {"levitation_error", &PS::levitation_error, -0.5, 0.5},
+    {"actuator_bandwidth_hz", &PS::actuator_bandwidth_hz, 1, 10000},
+    {"flotor_damping_nspm", &PS::flotor_damping_nspm, 0, 1000},
+    {"range_m", &PS::range_m, 0.001, 0.1},
+    {"stop_stiffness_npm", &PS::stop_stiffness_npm, 100, 1e6},
+    {"stop_damping_nspm", &PS::stop_damping_nspm, 0, 1e4},
+    {"overspeed_mps", &PS::overspeed_mps, 0.01, 100},
+    {"landed_z_m", &PS::landed_z_m, -0.1, 0},
+    {"contact_gap_m", &PS::contact_gap_m, 0, 0.01},
+    {"k0_npm", &PS::k0_npm, 1, 1e6},
+    {"k1_npm2", &PS::k1_npm2, 0, 1e9},
+    {"hc_damping_spm", &PS::hc_damping_spm, 0, 100},
+    {"kt0_npm", &PS::kt0_npm, 1, 1e6},
+    {"kt1_pm", &PS::kt1_pm, 0, 1e5},
+    {"shear_damping_nspm", &PS::shear_damping_nspm, 0, 1000},
+    {"mu", &PS::mu, 0.05, 5},
+    {"force_noise_n", &PS::force_noise_n, 0, 1},
+    {"position_noise_m", &PS::position_noise_m, 0, 1e-3},
+    {"velocity_noise_mps", &PS::velocity_noise_mps, 0, 0.1},
+    {"substep_s", &PS::substep_s, 1e-6, 1e-3},
+});
+constexpr auto kVectors = std::to_array<Field<PS, Eigen::Vector3d>>({
+    {"gravity_mps2", &PS::gravity_mps2, -20, 20},
+    {"force_limit_n", &PS::force_limit_n, 0.1, 200},
+});
+
+}  // namespace
+
 PlantSettings parse_plant_settings(const toml::table& t, const std::string& prefix) {
-  Table tb(t, prefix);
+  Settings tb(t, prefix);
   PlantSettings s;
-  s.mass_kg = tb.number("mass_kg", s.mass_kg, 0.05, 10);
-  s.gravity_mps2 = tb.vec3("gravity_mps2", s.gravity_mps2, -20, 20);
-  s.levitation_error = tb.number("levitation_error", s.levitation_error, -0.5, 0.5);
-  s.actuator_bandwidth_hz = tb.number("actuator_bandwidth_hz", s.actuator_bandwidth_hz, 1, 10000);
-  s.force_limit_n = tb.vec3("force_limit_n", s.force_limit_n, 0.1, 200);
-  s.flotor_damping_nspm = tb.number("flotor_damping_nspm", s.flotor_damping_nspm, 0, 1000);
-  s.range_m = tb.number("range_m", s.range_m, 0.001, 0.1);
-  s.stop_stiffness_npm = tb.number("stop_stiffness_npm", s.stop_stiffness_npm, 100, 1e6);
-  s.stop_damping_nspm = tb.number("stop_damping_nspm", s.stop_damping_nspm, 0, 1e4);
-  s.overspeed_mps = tb.number("overspeed_mps", s.overspeed_mps, 0.01, 100);
-  s.landed_z_m = tb.number("landed_z_m", s.landed_z_m, -0.1, 0);
-  s.contact_gap_m = tb.number("contact_gap_m", s.contact_gap_m, 0, 0.01);
-  s.k0_npm = tb.number("k0_npm", s.k0_npm, 1, 1e6);
-  s.k1_npm2 = tb.number("k1_npm2", s.k1_npm2, 0, 1e9);
-  s.hc_damping_spm = tb.number("hc_damping_spm", s.hc_damping_spm, 0, 100);
-  s.kt0_npm = tb.number("kt0_npm", s.kt0_npm, 1, 1e6);
-  s.kt1_pm = tb.number("kt1_pm", s.kt1_pm, 0, 1e5);
-  s.shear_damping_nspm = tb.number("shear_damping_nspm", s.shear_damping_nspm, 0, 1000);
-  s.mu = tb.number("mu", s.mu, 0.05, 5);
-  s.force_noise_n = tb.number("force_noise_n", s.force_noise_n, 0, 1);
-  s.position_noise_m = tb.number("position_noise_m", s.position_noise_m, 0, 1e-3);
-  s.velocity_noise_mps = tb.number("velocity_noise_mps", s.velocity_noise_mps, 0, 0.1);
-  s.substep_s = tb.number("substep_s", s.substep_s, 1e-6, 1e-3);
+  tb.read(s, kNumbers);
+  tb.read(s, kVectors);
   s.seed = static_cast<uint64_t>(tb.integer("seed", static_cast<int64_t>(s.seed), 0, INT64_MAX));
   if (s.landed_z_m >= s.contact_gap_m) tb.refuse("landed_z_m", "below contact_gap_m");
   tb.finish();

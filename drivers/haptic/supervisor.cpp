@@ -1,24 +1,17 @@
 #include "drivers/haptic/supervisor.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
 
-#include "drivers/haptic/settings.h"
+#include "common/settings.h"
 #include "estimator/error.h"
 
 namespace nf::haptic {
 
 namespace {
-
-[[noreturn]] void refuse(const std::string& prefix, const char* key, double value, const std::string& expected) {
-  throw Error(prefix + "." + key + " = " + fmt_number(value) + ": expected " + expected);
-}
-
-void check_range(const std::string& prefix, const char* key, double v, double lo, double hi) {
-  if (!std::isfinite(v) || v < lo || v > hi) refuse(prefix, key, v, fmt_number(lo) + ".." + fmt_number(hi));
-}
 
 void copy_text(char* dst, size_t size, const char* src) noexcept {
   if (size == 0) return;
@@ -66,30 +59,43 @@ const char* to_string(Supervisor::ClearResult r) noexcept {
   return "?";
 }
 
+namespace {
+
+using SS = SupervisorSettings;
+// Each number setting with its key and range (the parser and validate()).
+constexpr auto kNumbers = std::to_array<Field<SS, double>>({
+    {"fz_max_n", &SS::fz_max_n, 0.1, 100},
+    {"mu", &SS::mu, 0, 5},
+    {"cone_margin_n", &SS::cone_margin_n, 0, 10},
+    {"fs_max_n", &SS::fs_max_n, 0, 100},
+    {"rate_max_n_per_s", &SS::rate_max_n_per_s, 0.1, 1e5},
+    {"command_tolerance_n", &SS::command_tolerance_n, 0, 10},
+    {"rate_abort_n_per_s", &SS::rate_abort_n_per_s, 0.1, 1e6},
+    {"abort_fz_n", &SS::abort_fz_n, 0.1, 200},
+    {"abort_fs_n", &SS::abort_fs_n, 0.1, 200},
+    {"sensor_period_s", &SS::sensor_period_s, 1e-5, 1},
+    {"heartbeat_timeout_s", &SS::heartbeat_timeout_s, 0.001, 60},
+    {"slip_distance_m", &SS::slip_distance_m, 0, 0.1},
+    {"slip_contact_fz_n", &SS::slip_contact_fz_n, 0.01, 100},
+});
+constexpr int kStaleMin = 1, kStaleMax = 100;
+
+}  // namespace
+
 void validate(const SupervisorSettings& s, const std::string& prefix) {
-  check_range(prefix, "fz_max_n", s.fz_max_n, 0.1, 100);
-  check_range(prefix, "mu", s.mu, 0, 5);
-  check_range(prefix, "cone_margin_n", s.cone_margin_n, 0, 10);
-  check_range(prefix, "fs_max_n", s.fs_max_n, 0, 100);
-  check_range(prefix, "rate_max_n_per_s", s.rate_max_n_per_s, 0.1, 1e5);
-  check_range(prefix, "command_tolerance_n", s.command_tolerance_n, 0, 10);
-  check_range(prefix, "rate_abort_n_per_s", s.rate_abort_n_per_s, 0.1, 1e6);
-  check_range(prefix, "abort_fz_n", s.abort_fz_n, 0.1, 200);
-  check_range(prefix, "abort_fs_n", s.abort_fs_n, 0.1, 200);
-  check_range(prefix, "sensor_period_s", s.sensor_period_s, 1e-5, 1);
-  if (s.stale_samples < 1 || s.stale_samples > 100)
-    refuse(prefix, "stale_samples", s.stale_samples, "1..100");
-  check_range(prefix, "heartbeat_timeout_s", s.heartbeat_timeout_s, 0.001, 60);
-  check_range(prefix, "slip_distance_m", s.slip_distance_m, 0, 0.1);
-  check_range(prefix, "slip_contact_fz_n", s.slip_contact_fz_n, 0.01, 100);
+  const auto refuse = [&](const char* key, double v, const std::string& expected) {
+    refuse_value(prefix + "." + key, fmt_number(v), expected);
+  };
+  check_ranges(prefix, s, kNumbers);
+  check_range(prefix + ".stale_samples", s.stale_samples, kStaleMin, kStaleMax);
   // The bound the issue sets: force at zero within 100 ms of a violation.
-  if (!(s.ramp_down_s > 0) || s.ramp_down_s > 0.1) refuse(prefix, "ramp_down_s", s.ramp_down_s, "> 0 and <= 0.1");
+  if (!(s.ramp_down_s > 0) || s.ramp_down_s > 0.1) refuse("ramp_down_s", s.ramp_down_s, "> 0 and <= 0.1");
   if (s.abort_fz_n <= s.fz_max_n)
-    refuse(prefix, "abort_fz_n", s.abort_fz_n, "> fz_max_n (" + fmt_number(s.fz_max_n) + ")");
+    refuse("abort_fz_n", s.abort_fz_n, "> fz_max_n (" + fmt_number(s.fz_max_n) + ")");
   if (s.abort_fs_n <= s.fs_max_n)
-    refuse(prefix, "abort_fs_n", s.abort_fs_n, "> fs_max_n (" + fmt_number(s.fs_max_n) + ")");
+    refuse("abort_fs_n", s.abort_fs_n, "> fs_max_n (" + fmt_number(s.fs_max_n) + ")");
   if (s.rate_abort_n_per_s <= s.rate_max_n_per_s)
-    refuse(prefix, "rate_abort_n_per_s", s.rate_abort_n_per_s,
+    refuse("rate_abort_n_per_s", s.rate_abort_n_per_s,
            "> rate_max_n_per_s (" + fmt_number(s.rate_max_n_per_s) + ")");
   for (int a = 0; a < 3; ++a) {
     if (!std::isfinite(s.workspace_min_m[a]) || !std::isfinite(s.workspace_max_m[a]) ||
@@ -101,25 +107,13 @@ void validate(const SupervisorSettings& s, const std::string& prefix) {
 }
 
 SupervisorSettings parse_supervisor_settings(const toml::table& t, const std::string& prefix) {
-  Table tb(t, prefix);
+  Settings tb(t, prefix);
   SupervisorSettings s;
-  s.fz_max_n = tb.number("fz_max_n", s.fz_max_n, 0.1, 100);
-  s.mu = tb.number("mu", s.mu, 0, 5);
-  s.cone_margin_n = tb.number("cone_margin_n", s.cone_margin_n, 0, 10);
-  s.fs_max_n = tb.number("fs_max_n", s.fs_max_n, 0, 100);
-  s.rate_max_n_per_s = tb.number("rate_max_n_per_s", s.rate_max_n_per_s, 0.1, 1e5);
-  s.command_tolerance_n = tb.number("command_tolerance_n", s.command_tolerance_n, 0, 10);
-  s.rate_abort_n_per_s = tb.number("rate_abort_n_per_s", s.rate_abort_n_per_s, 0.1, 1e6);
-  s.abort_fz_n = tb.number("abort_fz_n", s.abort_fz_n, 0.1, 200);
-  s.abort_fs_n = tb.number("abort_fs_n", s.abort_fs_n, 0.1, 200);
-  s.sensor_period_s = tb.number("sensor_period_s", s.sensor_period_s, 1e-5, 1);
-  s.stale_samples = static_cast<int>(tb.integer("stale_samples", s.stale_samples, 1, 100));
+  tb.read(s, kNumbers);
+  s.stale_samples = static_cast<int>(tb.integer("stale_samples", s.stale_samples, kStaleMin, kStaleMax));
   s.workspace_min_m = tb.vec3("workspace_min_m", s.workspace_min_m, -0.1, 0.1);
   s.workspace_max_m = tb.vec3("workspace_max_m", s.workspace_max_m, -0.1, 0.1);
   s.fault_mask = static_cast<uint32_t>(tb.integer("fault_mask", s.fault_mask, 0, UINT32_MAX));
-  s.heartbeat_timeout_s = tb.number("heartbeat_timeout_s", s.heartbeat_timeout_s, 0.001, 60);
-  s.slip_distance_m = tb.number("slip_distance_m", s.slip_distance_m, 0, 0.1);
-  s.slip_contact_fz_n = tb.number("slip_contact_fz_n", s.slip_contact_fz_n, 0.01, 100);
   s.ramp_down_s = tb.number("ramp_down_s", s.ramp_down_s, 0.001, 0.1);
   tb.finish();
   validate(s, prefix);

@@ -1,12 +1,13 @@
 #include "drivers/haptic/trajectory.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstdio>
 #include <numbers>
 
+#include "common/settings.h"
 #include "drivers/haptic/random.h"
-#include "drivers/haptic/settings.h"
 #include "estimator/error.h"
 
 namespace nf::haptic {
@@ -15,15 +16,21 @@ namespace {
 
 constexpr double kEps = 1e-9;
 constexpr size_t kMaxPoints = 100000;
+constexpr int kMaxValidationPoints = 100000;
 
-[[noreturn]] void refuse(const std::string& prefix, const char* key, const std::string& value,
-                         const std::string& expected) {
-  throw Error(prefix + "." + key + " = " + value + ": expected " + expected);
-}
-
-void check_range(const std::string& prefix, const char* key, double v, double lo, double hi) {
-  if (!std::isfinite(v) || v < lo || v > hi) refuse(prefix, key, fmt_number(v), fmt_number(lo) + ".." + fmt_number(hi));
-}
+using TS = TrajectorySettings;
+// Each number setting with its key and range (the parser and validate()).
+constexpr auto kNumbers = std::to_array<Field<TS, double>>({
+    {"df_n", &TS::df_n, 0.05, 10},
+    {"theta_step_deg", &TS::theta_step_deg, 1, 180},
+    {"mu", &TS::mu, 0, 3},
+    {"fz_min_n", &TS::fz_min_n, 0.05, 100},
+    {"fz_max_n", &TS::fz_max_n, 0.05, 100},
+    {"fs_max_n", &TS::fs_max_n, 0, 100},
+    {"ramp_s", &TS::ramp_s, 0, 10},
+    {"hold_s", &TS::hold_s, 0.01, 60},
+    {"ramp_rate_max_n_per_s", &TS::ramp_rate_max_n_per_s, 0, 1e4},
+});
 
 using Row = std::vector<Eigen::Vector3d>;
 
@@ -111,49 +118,30 @@ bool inside_cone(const TrajectorySettings& s, const Eigen::Vector3d& f, double t
 }
 
 void validate(const TrajectorySettings& s, const std::string& prefix) {
+  const auto at = [&](const char* key) { return prefix + "." + key; };
   if (s.grid != "cartesian" && s.grid != "cylindrical")
-    refuse(prefix, "grid", "\"" + s.grid + "\"", "one of \"cartesian\", \"cylindrical\"");
+    refuse_value(at("grid"), "\"" + s.grid + "\"", "one of \"cartesian\", \"cylindrical\"");
   if (s.order != "serpentine" && s.order != "shuffled")
-    refuse(prefix, "order", "\"" + s.order + "\"", "one of \"serpentine\", \"shuffled\"");
-  check_range(prefix, "df_n", s.df_n, 0.05, 10);
-  check_range(prefix, "theta_step_deg", s.theta_step_deg, 1, 180);
-  {
-    const int m = theta_count(s.theta_step_deg);
-    if (std::abs(m * s.theta_step_deg - 360.0) > 1e-6)
-      refuse(prefix, "theta_step_deg", fmt_number(s.theta_step_deg), "a divisor of 360 (e.g. 30, 45, 60, 90)");
-  }
-  check_range(prefix, "mu", s.mu, 0, 3);
-  check_range(prefix, "fz_min_n", s.fz_min_n, 0.05, 100);
-  check_range(prefix, "fz_max_n", s.fz_max_n, 0.05, 100);
+    refuse_value(at("order"), "\"" + s.order + "\"", "one of \"serpentine\", \"shuffled\"");
+  check_ranges(prefix, s, kNumbers);
+  check_range(at("validation_points"), s.validation_points, 0, kMaxValidationPoints);
+  if (std::abs(theta_count(s.theta_step_deg) * s.theta_step_deg - 360.0) > 1e-6)
+    refuse_value(at("theta_step_deg"), fmt_number(s.theta_step_deg), "a divisor of 360 (e.g. 30, 45, 60, 90)");
   if (s.fz_max_n < s.fz_min_n)
-    refuse(prefix, "fz_max_n", fmt_number(s.fz_max_n), ">= fz_min_n (" + fmt_number(s.fz_min_n) + ")");
-  check_range(prefix, "fs_max_n", s.fs_max_n, 0, 100);
-  check_range(prefix, "ramp_s", s.ramp_s, 0, 10);
-  check_range(prefix, "hold_s", s.hold_s, 0.01, 60);
-  check_range(prefix, "ramp_rate_max_n_per_s", s.ramp_rate_max_n_per_s, 0, 1e4);
-  if (s.validation_points < 0 || s.validation_points > 100000)
-    refuse(prefix, "validation_points", std::to_string(s.validation_points), "0..100000");
+    refuse_value(at("fz_max_n"), fmt_number(s.fz_max_n), ">= fz_min_n (" + fmt_number(s.fz_min_n) + ")");
   if (count_points(s) > kMaxPoints)
-    refuse(prefix, "df_n", fmt_number(s.df_n),
-           "a spacing giving at most " + std::to_string(kMaxPoints) + " setpoints in the cone");
+    refuse_value(at("df_n"), fmt_number(s.df_n),
+                 "a spacing giving at most " + std::to_string(kMaxPoints) + " setpoints in the cone");
 }
 
 TrajectorySettings parse_trajectory_settings(const toml::table& t, const std::string& prefix) {
-  Table tb(t, prefix);
+  Settings tb(t, prefix);
   TrajectorySettings s;
   s.grid = tb.choice("grid", s.grid, {"cartesian", "cylindrical"});
-  s.df_n = tb.number("df_n", s.df_n, 0.05, 10);
-  s.theta_step_deg = tb.number("theta_step_deg", s.theta_step_deg, 1, 180);
-  s.mu = tb.number("mu", s.mu, 0, 3);
-  s.fz_min_n = tb.number("fz_min_n", s.fz_min_n, 0.05, 100);
-  s.fz_max_n = tb.number("fz_max_n", s.fz_max_n, 0.05, 100);
-  s.fs_max_n = tb.number("fs_max_n", s.fs_max_n, 0, 100);
   s.order = tb.choice("order", s.order, {"serpentine", "shuffled"});
+  tb.read(s, kNumbers);
   s.seed = static_cast<uint64_t>(tb.integer("seed", static_cast<int64_t>(s.seed), 0, INT64_MAX));
-  s.ramp_s = tb.number("ramp_s", s.ramp_s, 0, 10);
-  s.hold_s = tb.number("hold_s", s.hold_s, 0.01, 60);
-  s.ramp_rate_max_n_per_s = tb.number("ramp_rate_max_n_per_s", s.ramp_rate_max_n_per_s, 0, 1e4);
-  s.validation_points = static_cast<int>(tb.integer("validation_points", s.validation_points, 0, 100000));
+  s.validation_points = static_cast<int>(tb.integer("validation_points", s.validation_points, 0, kMaxValidationPoints));
   s.validation_seed =
       static_cast<uint64_t>(tb.integer("validation_seed", static_cast<int64_t>(s.validation_seed), 0, INT64_MAX));
   tb.finish();

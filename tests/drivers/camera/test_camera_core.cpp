@@ -85,14 +85,14 @@ TEST(CameraSettings, AravisValuesAreValidatedWithKeyValueAndExpectation) {
   const std::string a = "address = \"127.0.0.1\"\n";
   EXPECT_EQ(err(a + "fps = 0"), "camera.aravis.fps = 0: expected 1..500 1/s");
   EXPECT_EQ(err(a + "fps = \"fast\""), "camera.aravis.fps = \"fast\": expected a number 1..500 1/s");
-  EXPECT_EQ(err(a + "exposure_us = 0.5"), "camera.aravis.exposure_us = 0.5: expected 1..1e+06 us");
+  EXPECT_EQ(err(a + "exposure_us = 0.5"), "camera.aravis.exposure_us = 0.5: expected 1..1000000 us");
   EXPECT_EQ(err(a + "pixel_format = \"YUV422\""),
             "camera.aravis.pixel_format = \"YUV422\": expected one of \"Mono8\", \"Mono16\", \"RGB8\", "
             "\"BayerRG8\", \"BayerGR8\", \"BayerGB8\", \"BayerBG8\"");
   EXPECT_EQ(err(a + "output = \"rgb\""),
             "camera.aravis.output = \"rgb\": expected \"native\" or \"green\" for a Mono8 camera");
   EXPECT_EQ(err(a + "roi = [0, 0, 640]"),
-            "camera.aravis.roi = [0, 0, 640]: expected an array of 4 integers 0..16384");
+            "camera.aravis.roi = [0, 0, 640]: expected an array of 4 integers, each 0..16384");
   EXPECT_EQ(err(a + "packet_size = 100"), "camera.aravis.packet_size = 100: expected 0 (negotiate) or 576..16384 B");
   EXPECT_EQ(err(a + "exposre_us = 100.0").rfind("camera.aravis.exposre_us: unknown key (known: ", 0), 0u);
   EXPECT_EQ(err(""), "camera.aravis.address = (missing): expected exactly one of address (GigE IPv4) or device_id (Aravis id or serial)");

@@ -347,7 +347,7 @@ TEST(AtiCanSensor, SettingsBoundRateByBitrate) {
     make_force_sensor("ati_can", toml::parse("base_id = 1\nmatrix = [1, 2]\n"));
     FAIL();
   } catch (const Error& e) {
-    EXPECT_STREQ(e.what(), "force.ati_can.matrix = [...]: expected an array of 36 numbers, each -1000000000..1000000000");
+    EXPECT_STREQ(e.what(), "force.ati_can.matrix = [1, 2]: expected an array of 36 numbers, each -1000000000..1000000000");
   }
 }
 

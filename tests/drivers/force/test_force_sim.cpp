@@ -123,9 +123,9 @@ TEST(SimSensor, MountRotationTakesSensorAxesIntoTheForceFrame) {
   const char* expected =
       ": expected a rotation matrix (9 numbers, row-major, orthonormal with determinant +1)";
   EXPECT_EQ(error_of("sim", "mount_rotation = [1, 0, 0, 0, 1, 0, 0, 0, -1]\n"),
-            std::string("force.sim.mount_rotation = [...]") + expected);
+            std::string("force.sim.mount_rotation = [1, 0, 0, 0, 1, 0, 0, 0, -1]") + expected);
   EXPECT_EQ(error_of("netft", "counts_per_force = 1\ncounts_per_torque = 1\nmount_rotation = [0.5, 0, 0, 0, 1, 0, 0, 0, 1]\n"),
-            std::string("force.netft.mount_rotation = [...]") + expected);
+            std::string("force.netft.mount_rotation = [0.5, 0, 0, 0, 1, 0, 0, 0, 1]") + expected);
 }
 
 class Ramp final : public ForceTruth {
@@ -222,7 +222,7 @@ TEST(ForceSettings, RefusalsNameTheKeyTheValueAndTheRange) {
             "force.netft.counts_per_force = 1: expected no value when counts_from_device = true");
   EXPECT_EQ(error_of("sim", "noise_force_n = -1\n"), "force.sim.noise_force_n = -1: expected 0..100");
   EXPECT_EQ(error_of("sim", "bias = [1, 2, 3]\n"),
-            "force.sim.bias = [...]: expected an array of 6 numbers, each -1000..1000");
+            "force.sim.bias = [1, 2, 3]: expected an array of 6 numbers, each -1000..1000");
   EXPECT_EQ(error_of("sim", "rate_hz = 500\ndropout_rate_hz = 300\n"),
             "force.sim.dropout_rate_hz = 300: expected 0..250");
   const std::string typo = error_of("sim", "rate_hz = 500\nnoise_n = 0.1\n");
