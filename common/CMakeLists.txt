@@ -12,3 +12,6 @@ target_link_libraries(nf_output_files PRIVATE nf_warnings)
 add_library(nf_common h5.cpp time.cpp)
 target_include_directories(nf_common PUBLIC ${NF_INCLUDE_ROOT} ${HDF5_INCLUDE_DIRS})
 target_link_libraries(nf_common PUBLIC Eigen3::Eigen ${HDF5_C_LIBRARIES} nf_output_files PRIVATE nf_warnings)
+
+# The one TOML settings reader (nf_settings).
+include(${CMAKE_CURRENT_SOURCE_DIR}/settings.cmake)

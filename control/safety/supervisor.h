@@ -1,7 +1,7 @@
 #pragma once
 // The safety supervisor (issue 8): every force command on its way to the haptic device
 // passes through Supervisor::step(). It is independent of the controller — its own header,
-// its own settings table, its own library (nf_haptic_safety), no include of controller.h —
+// its own settings table, its own library (nf_safety, control/safety/), no include of controller.h —
 // so a controller bug cannot switch it off. docs/haptic.md, "Supervisor", lists the rules.
 //
 // Always (no violation needed): the output is clamped to fz in [0, fz_max], shear inside the

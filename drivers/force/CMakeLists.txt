@@ -5,7 +5,6 @@ pkg_check_modules(MODBUS REQUIRED IMPORTED_TARGET libmodbus)
 add_library(nf_force
   force_sensor.cpp
   sensor_base.cpp
-  settings.cpp
   netft_rdt.cpp
   netft_sensor.cpp
   ati_can_protocol.cpp
@@ -17,7 +16,7 @@ add_library(nf_force
 )
 target_include_directories(nf_force PUBLIC ${NF_INCLUDE_ROOT})
 target_link_libraries(nf_force
-  PUBLIC nf_common Eigen3::Eigen tomlplusplus::tomlplusplus PkgConfig::MODBUS Threads::Threads
+  PUBLIC nf_common nf_settings Eigen3::Eigen tomlplusplus::tomlplusplus PkgConfig::MODBUS Threads::Threads
   PRIVATE nf_session nf_warnings)
 # Replay of recorded sessions reads them through nf_session (session/, a lower layer).
 target_compile_definitions(nf_force PRIVATE NF_FORCE_WITH_SESSION=1)

@@ -1,10 +1,9 @@
 # Haptic device role (docs/haptic.md): the device interface and its backends (the sim
-# plant behind the sim device; mlhi), the fault bits, the settings reader and the
+# plant behind the sim device; mlhi), the fault bits and the
 # subject's emergency stop. The controller and the supervisor are in control/.
 pkg_check_modules(LIBUSB REQUIRED IMPORTED_TARGET libusb-1.0)
 
 add_library(nf_haptic
-  settings.cpp
   faults.cpp
   estop.cpp
   haptic_device.cpp
@@ -14,7 +13,7 @@ add_library(nf_haptic
 )
 target_include_directories(nf_haptic PUBLIC ${NF_INCLUDE_ROOT})
 target_link_libraries(nf_haptic
-  PUBLIC nf_common Eigen3::Eigen tomlplusplus::tomlplusplus Threads::Threads
+  PUBLIC nf_common nf_settings Eigen3::Eigen tomlplusplus::tomlplusplus Threads::Threads
   PRIVATE PkgConfig::LIBUSB nf_warnings)
 
 # The vendor's Maglev API (ml_api.h and its library), only when given at configure time.

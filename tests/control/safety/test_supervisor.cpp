@@ -1,4 +1,4 @@
-// The supervisor on its own (this binary links nf_haptic_safety only: no controller): the
+// The supervisor on its own (this binary links nf_safety only: no controller): the
 // clamps that apply without a violation, each rule's latch and text on synthetic inputs,
 // the ramp to zero and disengage, clear() semantics, and settings validation. The same
 // rules injected into the closed sim loop are in test_haptic_faults.cpp.
