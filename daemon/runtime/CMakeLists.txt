@@ -26,6 +26,10 @@ add_library(nf_runtime
   memory_lock.cpp
   preview.cpp
   daemon.cpp
+  daemon_setup.cpp
+  daemon_reload.cpp
+  daemon_status.cpp
+  daemon_commands.cpp
 )
 target_include_directories(nf_runtime PUBLIC ${NF_INCLUDE_ROOT})
 target_link_libraries(nf_runtime

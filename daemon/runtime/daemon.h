@@ -26,8 +26,10 @@ class Daemon final : public Server::Delegate {
   nlohmann::json hello(SocketKind k) override;
   void command(const Request& r) override;
 
- private:
+  // Opaque here; defined in daemon_impl.h for the files that implement the daemon.
   struct Impl;
+
+ private:
   std::unique_ptr<Impl> d_;
 };
 
