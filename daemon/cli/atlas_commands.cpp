@@ -1,3 +1,5 @@
+// Over 500 lines for now: the `atlas` command group (build, classify, sweep, load,
+// reference) shares one option set and progress output; build is the part to split out.
 #include "daemon/cli/atlas_commands.h"
 
 #include <algorithm>

@@ -37,7 +37,6 @@
 #include "daemon/sim/plant_contact.h"
 #include "daemon/sim/sim_rig.h"
 #include "drivers/haptic/haptic_device.h"
-#include "drivers/haptic/sim_device.h"
 #include "drivers/camera/camera.h"
 #include "drivers/force/force_sensor.h"
 #include "drivers/replay_timeline.h"

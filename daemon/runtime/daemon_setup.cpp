@@ -110,8 +110,7 @@ void Daemon::Impl::setup() {
 void Daemon::Impl::setup_calibration() {
   const CalibrationConfig& cc = cfg.calibration;
   haptic_dev = haptic::make_haptic_device(cc.haptic, haptic::HapticEnv{&clock});
-  auto* sim_dev = dynamic_cast<haptic::SimHapticDevice*>(haptic_dev.get());
-  haptic_path = std::make_unique<HapticPath>(*haptic_dev, cc.controller, cc.supervisor, sim_dev,
+  haptic_path = std::make_unique<HapticPath>(*haptic_dev, cc.controller, cc.supervisor,
                                              contact ? &contact->history() : nullptr);
   control->set_haptic(haptic_path.get());
   CalibrationEnv env;

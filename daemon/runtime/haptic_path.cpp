@@ -91,9 +91,8 @@ Program::At Program::at(double t_s) const noexcept {
 }
 
 HapticPath::HapticPath(haptic::HapticDevice& dev, const haptic::ControllerSettings& cs,
-                       const haptic::SupervisorSettings& ss, haptic::SimHapticDevice* sim_dev,
-                       sim::ContactHistory* history, size_t ring)
-    : dev_(dev), sim_(sim_dev), history_(history), ctrl_(cs), sup_(ss), ticks_(ring) {}
+                       const haptic::SupervisorSettings& ss, sim::ContactHistory* history, size_t ring)
+    : dev_(dev), history_(history), ctrl_(cs), sup_(ss), ticks_(ring) {}
 
 void HapticPath::start(const Program* program, int64_t now_ns) noexcept {
   // Worker, state idle: the control thread does not touch these until the store below.
@@ -143,8 +142,9 @@ void HapticPath::tick(int64_t wake_ns, const ForceSample* sample) noexcept {
   haptic::DeviceState ds;
   dev_.read(ds);
   Eigen::Vector3d contact(nan, nan, nan);
-  if (sim_) contact = sim_->plant().contact_force();
-  if (history_) history_->publish(now, sim_ ? contact : Eigen::Vector3d::Zero());
+  const bool known = dev_.true_contact_force(contact);
+  if (!known) contact.setConstant(nan);
+  if (history_) history_->publish(now, known ? contact : Eigen::Vector3d::Zero());
 
   const auto* estop = estop_src_.load(std::memory_order_acquire);
   haptic::SupervisorInput in;

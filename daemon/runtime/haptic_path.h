@@ -26,7 +26,7 @@
 #include "control/controller.h"
 #include "drivers/haptic/estop.h"
 #include "drivers/haptic/haptic_device.h"
-#include "drivers/haptic/sim_device.h"
+#include "drivers/haptic/haptic_device.h"
 #include "control/safety/supervisor.h"
 #include "control/trajectory.h"
 #include "common/force.h"
@@ -105,10 +105,11 @@ class HapticPath {
  public:
   enum class State : uint8_t { idle, running, landed };
 
-  // dev outlives the path. sim_dev: the same device when it is the sim backend (its plant's
-  // contact force is published to `history` every tick), else null.
+  // dev outlives the path. history: where the device's true contact force is published
+  // every tick when it knows one (the sim plant: HapticDevice::true_contact_force), else
+  // zero; null: nowhere.
   HapticPath(haptic::HapticDevice& dev, const haptic::ControllerSettings& cs, const haptic::SupervisorSettings& ss,
-             haptic::SimHapticDevice* sim_dev, sim::ContactHistory* history, size_t ring = 16384);
+             sim::ContactHistory* history, size_t ring = 16384);
 
   // ---- control thread ----
   // wake_ns: when the loop got this tick's read back; sample: the force sample read this
@@ -152,7 +153,6 @@ class HapticPath {
   void land() noexcept;
 
   haptic::HapticDevice& dev_;
-  haptic::SimHapticDevice* sim_;
   sim::ContactHistory* history_;
   haptic::Controller ctrl_;
   haptic::Supervisor sup_;

@@ -1,3 +1,5 @@
+// Over 500 lines for now: the HTTP routes, the SSE fan-out and the data-socket reader share
+// one hub; the route table is the candidate to split out (issue 20 reworks the page).
 #include "daemon/view/view_server.h"
 
 #include <arpa/inet.h>

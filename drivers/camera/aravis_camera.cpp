@@ -1,3 +1,6 @@
+// Over 500 lines on purpose: one backend against one C API (Aravis/GLib). Device open,
+// feature negotiation, the stream callback and its GLib main-context lifecycle share the
+// same handles and locking; split, each part would need the others' private state.
 #include "drivers/camera/aravis_camera.h"
 
 #include <arpa/inet.h>

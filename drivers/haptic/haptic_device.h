@@ -73,6 +73,9 @@ class HapticDevice {
   // Clears latched fault bits whose condition has gone (the device decides). Not real-time.
   virtual void clear_faults() noexcept = 0;
   virtual const DeviceInfo& info() const noexcept = 0;
+  // Real-time. The true force between plate and fingerpad [N] where the device knows it (a
+  // simulated plant); false for a real device, which only knows what the sensor measures.
+  virtual bool true_contact_force(Eigen::Vector3d& /*out*/) const noexcept { return false; }
 };
 
 struct HapticEnv {

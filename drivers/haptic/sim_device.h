@@ -24,6 +24,10 @@ class SimHapticDevice final : public HapticDevice {
     own_faults_ = 0;
   }
   const DeviceInfo& info() const noexcept override { return info_; }
+  bool true_contact_force(Eigen::Vector3d& out) const noexcept override {
+    out = plant_.contact_force();
+    return true;
+  }
 
   // The plant itself: its true contact force for the sim rig, and fault injection.
   SimPlant& plant() noexcept { return plant_; }

@@ -1,3 +1,6 @@
+// Over 500 lines on purpose: one renderer (subject drawing, tissue colour model, lighting,
+// noise) whose parts share the subject's private geometry; the force-model issue replaces
+// it with a family-based population and splits it then.
 // Subject generation and rendering of the phantom finger.
 #include "tools/phantom/phantom.h"
 

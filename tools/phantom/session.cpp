@@ -1,3 +1,5 @@
+// Over 500 lines for now: the session simulator and the import-dir writer it feeds; the
+// force-model issue's phantom population splits the trajectory, tissue and writer apart.
 // Session simulation (forces, tissue state, poses, lighting) and the import-dir writer.
 #include <algorithm>
 #include <atomic>

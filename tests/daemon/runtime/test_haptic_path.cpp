@@ -68,7 +68,7 @@ struct Rig {
   sim::ContactHistory history;
   haptic::ControllerSettings cs;
   haptic::SupervisorSettings ss;
-  HapticPath path{dev, cs, ss, &dev, &history};
+  HapticPath path{dev, cs, ss, &history};
   Program prog;
   std::vector<CalTick> ticks;
   bool dropout = false;
