@@ -1,11 +1,16 @@
 # The session format, alone (docs/session-format.md): import directories, HDF5 session
-# files, frames on demand. Below the estimator and the drivers: replay backends read it.
+# files (the schema in format.h; the batch and the recorder's streaming writer, the reader,
+# events), frames on demand. Below the estimator and the
+# drivers: replay backends read it.
 add_library(nf_session
   session.cpp
   csv.cpp
   image_io.cpp
   import_dir.cpp
   session_h5.cpp
+  session_file.cpp
+  stream_writer.cpp
+  events.cpp
 )
 target_include_directories(nf_session PUBLIC ${NF_INCLUDE_ROOT})
 target_link_libraries(nf_session PUBLIC nf_common ${OpenCV_LIBS} nlohmann_json::nlohmann_json PRIVATE nf_warnings)

@@ -6,18 +6,19 @@
 #include <mutex>
 #include <utility>
 
-#include "session/session.h"
 #include "common/error.h"
 #include "common/h5.h"
-#include "common/time.h"
-#include "nailforce/version.h"
+#include "session/format.h"
+#include "session/session.h"
+#include "session/session_file.h"
 
 namespace nf::session {
 
 namespace {
 
-constexpr const char* kFormat = "nailforce-session";
-constexpr int64_t kFormatVersion = 1;
+using format::kDatasets;
+
+std::string slash(format::Id id) { return std::string("/") + kDatasets[id].path; }
 
 // HDF5's serial library is not thread-safe: every call through a frame store is serialised.
 std::mutex& h5_mutex() {
@@ -30,7 +31,7 @@ class H5FrameStore final : public FrameStore {
   // n: the frames the session has (read_session_h5), never more than /frames/images has.
   H5FrameStore(h5::File f, size_t n, int w, int h, int c, int bits)
       : f_(std::move(f)), n_(n), w_(w), h_(h), c_(c), bits_(bits) {
-    ds_ = h5::open_dataset(f_, "frames/images");
+    ds_ = h5::open_dataset(f_, kDatasets[format::kImages].path);
   }
   size_t size() const override { return n_; }
   cv::Mat read(size_t i) const override {
@@ -47,13 +48,6 @@ class H5FrameStore final : public FrameStore {
   size_t n_ = 0;
   int w_, h_, c_, bits_;
 };
-
-// The recorder's per-frame datasets besides /frames/t_ns and /frames/images (docs/daemon.md
-// "Recorded datasets"); a file without them (an import) has only those two.
-constexpr const char* kPerFrame[] = {"frames/frame_id",   "pairing/wrench",          "pairing/n_samples",
-                                     "pairing/covered",   "predictions/seq",         "predictions/publish_t_ns",
-                                     "predictions/force", "predictions/cov",         "predictions/quality",
-                                     "predictions/flags"};
 
 // The rows every dataset of a group has; a warning naming the file and every count when
 // they differ (what a recording cut off by a full disk or a crash leaves).
@@ -84,34 +78,17 @@ void write_session_h5(const Session& s, const std::filesystem::path& file, const
   try {
     std::lock_guard lock(h5_mutex());
     h5::File f = h5::File::create(tmp);
-    h5::set_attr(f, "format", std::string(kFormat));
-    h5::set_attr(f, "format_version", kFormatVersion);
-    h5::set_attr(f, "software_version", std::string(NF_VERSION));
-    h5::set_attr(f, "created_utc", utc_timestamp());
-    h5::set_attr(f, "source", s.source.string());
-    h5::set_attr(f, "meta_json", s.meta.dump());
-    h5::set_attr(f, "force_frame",
-                 std::string("docs/force-frame.md: +fx lateral toward image right, +fy toward "
-                             "the fingertip, +fz normal pressing (fz >= 0)"));
-    h5::set_attr(f, "clock", std::string("CLOCK_MONOTONIC"));
-
+    write_root_attrs(f, s.source.string(), s.meta);
     h5::Handle frames = h5::create_group(f, "frames");
-    h5::set_attr(frames, "width", int64_t{s.width});
-    h5::set_attr(frames, "height", int64_t{s.height});
-    h5::set_attr(frames, "channels", int64_t{s.channels});
-    h5::set_attr(frames, "bit_depth", int64_t{s.depth_bits});
-    h5::set_attr(frames, "channel_order", std::string(s.channels == 3 ? "RGB" : "gray"));
-    h5::write_vector(frames, "t_ns", s.frame_t_ns);
-    {
-      h5::Handle t = h5::open_dataset(frames, "t_ns");
-      h5::set_attr(t, "units", std::string("ns"));
-      h5::set_attr(t, "meaning", std::string("mid-exposure time, host CLOCK_MONOTONIC"));
-    }
+    write_frames_attrs(frames, s.width, s.height, s.channels, s.depth_bits);
+    h5::write_vector(f, kDatasets[format::kFrameT].path, s.frame_t_ns);
+    write_dataset_attrs(h5::open_dataset(f, kDatasets[format::kFrameT].path), format::kFrameT);
     const hsize_t n = s.frame_t_ns.size();
     const hsize_t h = hsize_t(s.height), w = hsize_t(s.width), c = hsize_t(s.channels);
-    const hid_t type = s.depth_bits == 16 ? H5T_NATIVE_UINT16 : H5T_NATIVE_UINT8;
-    h5::Handle images = h5::create_chunked(frames, "images", type, {0, h, w, c}, {1, h, w, c}, 3);
-    h5::set_attr(images, "dims", std::string("frame, row, column, channel"));
+    const hid_t type = native_type(format::Elem::pixel, s.depth_bits);
+    h5::Handle images = h5::create_chunked(f, kDatasets[format::kImages].path, type, {0, h, w, c}, {1, h, w, c},
+                                           format::kImportDeflate);
+    write_dataset_attrs(images, format::kImages);
     for (hsize_t i = 0; i < n; ++i) {
       cv::Mat m = s.frames->read(i);
       if (!m.isContinuous()) m = m.clone();
@@ -126,20 +103,18 @@ void write_session_h5(const Session& s, const std::filesystem::path& file, const
       t[i] = s.forces[i].t_ns;
       for (int k = 0; k < 6; ++k) wr(Eigen::Index(i), k) = s.forces[i].w[size_t(k)];
     }
-    h5::write_vector(forces, "t_ns", t);
-    h5::write_matrix(forces, "wrench", wr);
-    h5::Handle wd = h5::open_dataset(forces, "wrench");
-    h5::set_attr(wd, "columns", std::string("fx,fy,fz,tx,ty,tz"));
-    h5::set_attr(wd, "units", std::string("N,N,N,N*m,N*m,N*m"));
+    h5::write_vector(f, kDatasets[format::kForceT].path, t);
+    h5::write_matrix(f, kDatasets[format::kForceWrench].path, wr);
+    write_dataset_attrs(h5::open_dataset(f, kDatasets[format::kForceWrench].path), format::kForceWrench);
 
     if (!s.labels.empty()) {
-      h5::Handle labels = h5::create_group(f, "labels");
+      h5::Handle labels = h5::create_group(f, format::kLabels);
       std::vector<int64_t> fr;
       std::vector<std::string> subj, dir;
       for (const auto& l : s.labels) fr.push_back(l.frame), subj.push_back(l.subject), dir.push_back(l.direction);
-      h5::write_vector(labels, "frame", fr);
-      h5::write_vector(labels, "subject", subj);
-      h5::write_vector(labels, "direction", dir);
+      h5::write_vector(f, format::kLabelFrame, fr);
+      h5::write_vector(f, format::kLabelSubject, subj);
+      h5::write_vector(f, format::kLabelDirection, dir);
     }
   } catch (...) {
     std::filesystem::remove(tmp);
@@ -150,16 +125,11 @@ void write_session_h5(const Session& s, const std::filesystem::path& file, const
 
 Session read_session_h5(const std::filesystem::path& file) {
   std::unique_lock lock(h5_mutex());
-  h5::File f = h5::File::open_read(file);
+  // Also a recording still being written, or left open by a recorder that was killed:
+  // readable up to its last flush.
+  h5::File f = open_session_file(file);
   const std::string p = file.string();
-  if (!h5::has_attr(f, "format") || h5::get_attr_string(f, "format") != kFormat) {
-    throw Error(p + ": not a nailforce session file (attribute 'format' is not '" + kFormat + "')");
-  }
-  const int64_t version = h5::get_attr_int(f, "format_version");
-  if (version != kFormatVersion) {
-    throw Error(p + ": session format_version " + std::to_string(version) + "; this build reads " +
-                std::to_string(kFormatVersion));
-  }
+  check_format(f);
   Session s;
   s.source = file;
   try {
@@ -178,10 +148,10 @@ Session read_session_h5(const std::filesystem::path& file) {
                 std::to_string(s.height) + "x" + std::to_string(s.channels) + " at " +
                 std::to_string(s.depth_bits) + " bits; expected positive sizes, 1 or 3 channels, 8 or 16 bits");
   }
-  s.frame_t_ns = h5::read_int_vector(frames, "t_ns");
+  s.frame_t_ns = h5::read_int_vector(f, kDatasets[format::kFrameT].path);
   size_t n_frames = s.frame_t_ns.size();
   {
-    h5::Handle images = h5::open_dataset(frames, "images");
+    h5::Handle images = h5::open_dataset(f, kDatasets[format::kImages].path);
     const auto d = h5::dims(images);
     if (d.size() != 4 || d[1] != hsize_t(s.height) || d[2] != hsize_t(s.width) || d[3] != hsize_t(s.channels)) {
       throw Error(p + ": /frames/images has a shape that disagrees with the frame attributes (expected frames of " +
@@ -189,9 +159,15 @@ Session read_session_h5(const std::filesystem::path& file) {
     }
     // A recording cut off (full disk, crash) can leave one dataset of a frame longer than
     // another: read the frames every per-frame dataset has, and say so.
-    std::vector<std::pair<std::string, size_t>> rows = {{"/frames/t_ns", n_frames}, {"/frames/images", size_t(d[0])}};
-    for (const char* k : kPerFrame)
-      if (h5::exists(f, k)) rows.emplace_back(std::string("/") + k, size_t(h5::dims(h5::open_dataset(f, k))[0]));
+    // The recorder's per-frame datasets besides these two (docs/daemon.md "Recorded
+    // datasets") are counted when present; an import has only these two.
+    std::vector<std::pair<std::string, size_t>> rows = {{slash(format::kFrameT), n_frames},
+                                                        {slash(format::kImages), size_t(d[0])}};
+    for (size_t i = 0; i < format::kDatasetCount; ++i) {
+      const char* k = kDatasets[i].path;
+      if (kDatasets[i].rows != format::Rows::frames || i == format::kFrameT || i == format::kImages) continue;
+      if (h5::exists(f, k)) rows.emplace_back(slash(format::Id(i)), size_t(h5::dims(h5::open_dataset(f, k))[0]));
+    }
     n_frames = common_prefix(p, "frames", rows, s.warnings);
     s.frame_t_ns.resize(n_frames);
   }
@@ -201,15 +177,15 @@ Session read_session_h5(const std::filesystem::path& file) {
                   " is not after the previous " + std::to_string(s.frame_t_ns[i - 1]));
     }
   }
-  h5::Handle forces = h5::open_group(f, "forces");
-  const auto t = h5::read_int_vector(forces, "t_ns");
-  const Eigen::MatrixXd wr = h5::read_matrix(forces, "wrench");
+  const auto t = h5::read_int_vector(f, kDatasets[format::kForceT].path);
+  const Eigen::MatrixXd wr = h5::read_matrix(f, kDatasets[format::kForceWrench].path);
   if (wr.cols() != 6) {
     throw Error(p + ": /forces/wrench is " + std::to_string(wr.rows()) + "x" + std::to_string(wr.cols()) +
                 ", expected " + std::to_string(t.size()) + "x6 to match /forces/t_ns");
   }
   const size_t n_samples =
-      common_prefix(p, "force samples", {{"/forces/t_ns", t.size()}, {"/forces/wrench", size_t(wr.rows())}}, s.warnings);
+      common_prefix(p, "force samples", {{slash(format::kForceT), t.size()}, {slash(format::kForceWrench), size_t(wr.rows())}},
+                    s.warnings);
   s.forces.resize(n_samples);
   for (size_t i = 0; i < n_samples; ++i) {
     s.forces[i].t_ns = t[i];
@@ -218,11 +194,10 @@ Session read_session_h5(const std::filesystem::path& file) {
       throw Error(p + ": /forces/t_ns[" + std::to_string(i) + "] is not after the previous sample");
     }
   }
-  if (h5::exists(f, "labels")) {
-    h5::Handle labels = h5::open_group(f, "labels");
-    const auto fr = h5::read_int_vector(labels, "frame");
-    const auto subj = h5::read_string_vector(labels, "subject");
-    const auto dir = h5::read_string_vector(labels, "direction");
+  if (h5::exists(f, format::kLabels)) {
+    const auto fr = h5::read_int_vector(f, format::kLabelFrame);
+    const auto subj = h5::read_string_vector(f, format::kLabelSubject);
+    const auto dir = h5::read_string_vector(f, format::kLabelDirection);
     if (subj.size() != fr.size() || dir.size() != fr.size()) {
       throw Error(p + ": /labels datasets have different lengths");
     }

@@ -10,7 +10,7 @@
 #include "daemon/runtime/log.h"
 #include "daemon/runtime/recorder_file.h"
 #include "common/error.h"
-#include "common/h5.h"
+#include "session/stream_writer.h"
 
 namespace nf::rt {
 
@@ -52,15 +52,15 @@ void Recorder::set_tuning(int flush_interval_ms, int deflate) {
 }
 
 void Recorder::flush_file() {
-  RecorderFile& f = *file_;
+  session::StreamWriter& f = *file_->w;
   f.flush();
   const int64_t now = clock_.now_ns();
   last_flush_ns_ = now;
   std::lock_guard lock(mu_);
   ++info_.flushes;
-  info_.flushed_frames = f.durable_frames;
-  info_.flushed_samples = f.durable_samples;
-  info_.flushed_events = f.durable_events;
+  info_.flushed_frames = f.durable().frames;
+  info_.flushed_samples = f.durable().samples;
+  info_.flushed_events = f.durable().events;
   info_.last_flush_t_ns = now;
 }
 
@@ -168,21 +168,21 @@ void Recorder::close_file(const std::string& error) {
   if (!err.empty()) {
     // What was written since the last flush may not be on the disk (a full disk keeps
     // some rows and not others): the file goes back to what that flush made durable.
-    const RecorderFile& f = *file_;
-    const uint64_t frames = f.n_frames, samples = f.n_samples;
-    const std::string why = file_->cut_back_to_durable();
+    session::StreamWriter& f = *file_->w;
+    const uint64_t frames = f.rows().frames, samples = f.rows().samples;
+    const std::string why = f.cut_back_to_durable();
     if (why.empty())
       NF_LOG_WARN("recorder: %s cut back to its last flush: %llu of %llu frames, %llu of %llu force samples",
-                  f.f.path.c_str(), (unsigned long long)f.durable_frames, (unsigned long long)frames,
-                  (unsigned long long)f.durable_samples, (unsigned long long)samples);
+                  f.path().c_str(), (unsigned long long)f.durable().frames, (unsigned long long)frames,
+                  (unsigned long long)f.durable().samples, (unsigned long long)samples);
     else
-      NF_LOG_ERR("recorder: %s: %s (readers take the rows every dataset has)", f.f.path.c_str(), why.c_str());
+      NF_LOG_ERR("recorder: %s: %s (readers take the rows every dataset has)", f.path().c_str(), why.c_str());
   }
   std::lock_guard lock(mu_);
   if (!err.empty()) {
-    info_.frames = file_->n_frames;
-    info_.samples = file_->n_samples;
-    info_.events = file_->n_events;
+    info_.frames = file_->w->rows().frames;
+    info_.samples = file_->w->rows().samples;
+    info_.events = file_->w->rows().events;
   }
   info_.dropped_samples = ring_.drops() - file_->ring_drops_at_start;
   info_.active = false;
@@ -231,13 +231,12 @@ void Recorder::write_pending() {
   for (Item& it : items) f.write_frame(it.r, it.image);
   for (auto& [t, json] : events) f.write_event(t, json);
   std::lock_guard lock(mu_);
-  info_.frames = f.n_frames;
-  info_.samples = f.n_samples;
-  info_.events = f.n_events;
+  info_.frames = f.w->rows().frames;
+  info_.samples = f.w->rows().samples;
+  info_.events = f.w->rows().events;
 }
 
 void Recorder::run() {
-  H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);  // per thread: our messages replace libhdf5's
   for (;;) {
     std::deque<Command> cmds;
     {
@@ -267,7 +266,7 @@ void Recorder::run() {
           c.done(false, {{"code", "not_recording"}, {"message", "no recording in progress"}});
           continue;
         }
-        const std::string path = file_->f.path;
+        const std::string path = file_->w->path();
         close_file("");
         RecordingInfo i = info();
         NF_LOG_INFO("recorder: stopped %s (%llu frames, %llu samples)", path.c_str(),
@@ -289,20 +288,21 @@ void Recorder::run() {
           {
             std::lock_guard lock(mu_);
             info_ = RecordingInfo{};
-            info_.frames = file_->n_frames;
-            info_.samples = file_->n_samples;
-            info_.events = file_->n_events;
-            info_.flushed_frames = file_->durable_frames;
-            info_.flushed_samples = file_->durable_samples;
-            info_.flushed_events = file_->durable_events;
+            const session::StreamWriter& w = *file_->w;
+            info_.frames = w.rows().frames;
+            info_.samples = w.rows().samples;
+            info_.events = w.rows().events;
+            info_.flushed_frames = w.durable().frames;
+            info_.flushed_samples = w.durable().samples;
+            info_.flushed_events = w.durable().events;
             info_.active = true;
-            info_.path = file_->f.path;
+            info_.path = w.path();
             info_.started_t_ns = clock_.now_ns();
           }
-          NF_LOG_INFO("recorder: recording to %s", file_->f.path.c_str());
+          NF_LOG_INFO("recorder: recording to %s", file_->w->path().c_str());
           pending_start_->done(true, info().to_json());
         } catch (const Error& e) {
-          // RecorderFile::create leaves nothing behind, and never touches a file it did
+          // StreamWriter::create leaves nothing behind, and never touches a file it did
           // not create (FileExists).
           {
             std::lock_guard lock(mu_);
