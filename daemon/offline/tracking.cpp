@@ -3,8 +3,6 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
-#include <cstdlib>
-#include <fstream>
 #include <limits>
 
 #include "daemon/offline/plot.h"
@@ -14,21 +12,7 @@ namespace nf::offline {
 
 namespace {
 
-constexpr const char* kHeader =
-    "t_ns,phase,index,sp_phase,fd_x,fd_y,fd_z,u_x,u_y,u_z,fm_x,fm_y,fm_z,ft_x,ft_y,ft_z,supervisor,engaged";
-constexpr const char* kColumns[] = {"t_ns", "phase", "index", "sp_phase", "fd_x", "fd_y", "fd_z", "u_x", "u_y",
-                                    "u_z", "fm_x", "fm_y", "fm_z", "ft_x", "ft_y", "ft_z", "supervisor", "engaged"};
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
-
-TickRow::Phase parse_phase(const std::string& s, bool& ok) {
-  ok = true;
-  if (s == "calibration") return TickRow::Phase::calibration;
-  if (s == "validation") return TickRow::Phase::validation;
-  if (s == "rest") return TickRow::Phase::rest;
-  if (s == "none" || s == "engage" || s == "unload" || s == "landing" || s == "done") return TickRow::Phase::other;
-  ok = false;
-  return TickRow::Phase::other;
-}
 
 double median(std::vector<double> v) {
   if (v.empty()) return kNaN;
@@ -56,66 +40,6 @@ std::string fmt(int decimals, double v) {
 }
 
 }  // namespace
-
-std::vector<TickRow> read_tick_log(const std::filesystem::path& file) {
-  std::ifstream in(file);
-  if (!in) throw Error(file.string() + ": cannot open the tick log");
-  std::string line;
-  if (!std::getline(in, line) || line != kHeader)
-    throw Error(file.string() + ":1: header '" + line.substr(0, 80) + "', expected '" + kHeader + "'");
-  std::vector<TickRow> rows;
-  std::vector<std::string> f;
-  f.reserve(18);
-  size_t lineno = 1;
-  while (std::getline(in, line)) {
-    ++lineno;
-    if (line.empty()) continue;
-    f.clear();
-    size_t start = 0;
-    for (;;) {
-      const size_t comma = line.find(',', start);
-      f.push_back(line.substr(start, comma == std::string::npos ? std::string::npos : comma - start));
-      if (comma == std::string::npos) break;
-      start = comma + 1;
-    }
-    auto fail = [&](size_t col, const std::string& what) -> void {
-      throw Error(file.string() + ":" + std::to_string(lineno) + ": column '" + kColumns[col] + "': value '" +
-                  f[col].substr(0, 40) + "': expected " + what);
-    };
-    if (f.size() != 18)
-      throw Error(file.string() + ":" + std::to_string(lineno) + ": " + std::to_string(f.size()) +
-                  " fields, expected 18 (" + kHeader + ")");
-    TickRow r;
-    char* end = nullptr;
-    r.t_ns = std::strtoll(f[0].c_str(), &end, 10);
-    if (f[0].empty() || *end) fail(0, "an integer time in ns");
-    bool ok = false;
-    r.phase = parse_phase(f[1], ok);
-    if (!ok) fail(1, "none|engage|calibration|validation|rest|unload|landing|done");
-    r.index = int32_t(std::strtol(f[2].c_str(), &end, 10));
-    if (f[2].empty() || *end) fail(2, "an integer setpoint index");
-    const long sp = std::strtol(f[3].c_str(), &end, 10);
-    if (f[3].empty() || *end || sp < 0 || sp > 2) fail(3, "0 (ramp), 1 (hold) or 2 (done)");
-    r.hold = sp == 1;
-    float* dst[3] = {r.desired, nullptr, r.measured};
-    for (int g = 0; g < 4; ++g) {
-      for (int k = 0; k < 3; ++k) {
-        const size_t col = size_t(4 + 3 * g + k);
-        const double v = std::strtod(f[col].c_str(), &end);
-        if (f[col].empty() || *end) fail(col, "a number in N");
-        if (g == 3) {
-          r.truth[k] = float(v);  // NaN on a real device
-        } else if (dst[g]) {
-          if (!std::isfinite(v)) fail(col, "a finite force in N");
-          dst[g][k] = float(v);
-        }
-      }
-    }
-    r.running = f[16] == "running";
-    rows.push_back(r);
-  }
-  return rows;
-}
 
 TrackingSummary analyse_tracking(const std::vector<TickRow>& ticks, double measured_floor_n) {
   TrackingSummary s;

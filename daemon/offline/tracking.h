@@ -1,6 +1,6 @@
 #pragma once
-// Force tracking of a calibration run (issue 8, docs/calibration.md "Run report"): the
-// per-tick log a run writes beside its session (SESSION.ticks.csv), the step response of
+// Force tracking of a calibration run (issue 8, docs/calibration.md "Run report"), from
+// the per-tick log a run writes beside its session (SESSION.ticks.csv): the step response of
 // every setpoint (98 % settling, overshoot, hold error) and the report's tracking plots.
 // Forces in the sensor frame of docs/force-frame.md, newtons.
 #include <cstdint>
@@ -10,23 +10,13 @@
 
 #include <Eigen/Core>
 
+#include "session/tick_log.h"
+
 namespace nf::offline {
 
-// One control tick as logged (columns t_ns,phase,index,sp_phase,fd_*,u_*,fm_*,ft_*,supervisor,engaged).
-struct TickRow {
-  enum class Phase : uint8_t { other, calibration, validation, rest };
-  int64_t t_ns{};
-  Phase phase{Phase::other};
-  int32_t index{-1};
-  bool hold{};       // sp_phase == hold
-  bool running{};    // supervisor running (not stopping/latched)
-  float desired[3]{};   // program setpoint. Unit: [N]
-  float measured[3]{};  // force sensor. Unit: [N]
-  float truth[3]{};     // sim plant's contact force; NaN on a real device. Unit: [N]
-};
-
-// Reads SESSION.ticks.csv. Throws nf::Error naming file:line, column and value.
-std::vector<TickRow> read_tick_log(const std::filesystem::path& file);
+// The tick log's rows and its reader are the session format's (session/tick_log.h).
+using session::read_tick_log;
+using session::TickRow;
 
 // One calibration or validation setpoint: the step from the previous setpoint to this one.
 struct SetpointTracking {

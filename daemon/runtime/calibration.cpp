@@ -20,6 +20,7 @@
 #include "session/events.h"
 #include "session/session.h"
 #include "session/session_file.h"
+#include "session/tick_log.h"
 #include "daemon/sim/plant_contact.h"
 #include "drivers/haptic/settings.h"
 #include "common/error.h"
@@ -699,7 +700,7 @@ void Calibrator::worker(std::shared_ptr<Run> run) {
     std::ofstream log(r.tick_log, std::ios::app);
     if (!log) NF_LOG_WARN("calibrate %s: %s: cannot write the tick log", r.subject.c_str(), r.tick_log.c_str());
     if (log.tellp() == 0)
-      log << "t_ns,phase,index,sp_phase,fd_x,fd_y,fd_z,u_x,u_y,u_z,fm_x,fm_y,fm_z,ft_x,ft_y,ft_z,supervisor,engaged\n";
+      session::write_tick_log_header(log);
     CalTick tk;
     CalPhase cur_phase = CalPhase::none;
     int cur_index = -1;
@@ -751,10 +752,12 @@ void Calibrator::worker(std::shared_ptr<Run> run) {
       const bool not_running = path_.state() != HapticPath::State::running;
       while (path_.ticks().pop(tk)) {
         any = true;
-        log << tk.t_ns << ',' << to_string(tk.phase) << ',' << tk.index << ',' << int(tk.sp_phase);
-        for (const double* v : {tk.desired, tk.command, tk.measured, tk.contact})
-          for (int k = 0; k < 3; ++k) log << ',' << v[k];
-        log << ',' << haptic::to_string(Supervisor::State(tk.sup_state)) << ',' << int(tk.engaged) << '\n';
+        session::TickRecord row{tk.t_ns, to_string(tk.phase), tk.index, int(tk.sp_phase), {}, {}, {}, {},
+                                haptic::to_string(Supervisor::State(tk.sup_state)), tk.engaged};
+        for (int k = 0; k < 3; ++k)
+          row.desired[k] = tk.desired[k], row.command[k] = tk.command[k], row.measured[k] = tk.measured[k],
+          row.contact[k] = tk.contact[k];
+        session::write_tick_row(log, row);
         const bool running = tk.sup_state == uint8_t(Supervisor::State::running);
         // Safety stop: the trace from shortly before the latch to the landing.
         if (!running && !latched_seen) {
