@@ -176,6 +176,26 @@ TEST(StreamWriter, AppendContinuesTheFileAndItsEvents) {
             std::string::npos);
 }
 
+TEST(StreamWriter, AFrameOfAnotherSizeOrDepthIsRefusedAndNothingOfItIsWritten) {
+  // The image is written from its own buffer by the file's frame size: a smaller one was
+  // read past its end.
+  TempDir d("stream");
+  const auto file = d.p / "rec.h5";
+  Written want;
+  {
+    auto w = StreamWriter::create(file, {}, image_of(0), 0);
+    write_frames(*w, want, 0, 2);
+    cv::Mat small(12, 16, CV_8UC3, cv::Scalar(1, 2, 3)), deep(24, 32, CV_16UC3, cv::Scalar(1, 2, 3));
+    FrameRow r;
+    r.t_ns = want.rows.back().t_ns + 33 * kMs;
+    EXPECT_EQ(error_of([&] { w->append_frame(r, small); }),
+              file.string() + ": a frame of 16x12x3, expected the recording's 32x24x3");
+    EXPECT_NE(error_of([&] { w->append_frame(r, deep); }), "");
+    EXPECT_EQ(w->rows().frames, 2u);
+  }
+  expect_file_holds(file, want, 2, want.forces.size(), want.events.size());
+}
+
 TEST(StreamWriter, NeverOverwritesAFile) {
   TempDir d("stream");
   const auto file = d.p / "taken.h5";
