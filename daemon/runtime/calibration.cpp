@@ -18,7 +18,10 @@
 #include "daemon/runtime/file_probe.h"
 #include "daemon/runtime/log.h"
 #include "daemon/runtime/output_files.h"
+#include "session/events.h"
 #include "session/session.h"
+#include "session/session_file.h"
+#include "session/tick_log.h"
 #include "daemon/sim/plant_contact.h"
 #include "common/error.h"
 #include "common/h5.h"
@@ -159,35 +162,13 @@ struct HoldWindow {
 
 // Read-only, also when the writer was killed (the file is then still marked open for
 // SWMR writing).
-h5::File open_session_read(const fs::path& path) {
-  if (!fs::exists(path)) throw Error(path.string() + ": no such file");
-  hid_t id = H5Fopen(path.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
-  if (id < 0) id = H5Fopen(path.c_str(), H5F_ACC_RDONLY | H5F_ACC_SWMR_READ, H5P_DEFAULT);
-  if (id < 0) throw Error(path.string() + ": cannot open HDF5 file");
-  return h5::File{h5::Handle(id, H5Fclose), path.string()};
-}
+h5::File open_session_read(const fs::path& path) { return session::open_session_file(path); }
 
 // The calib_setpoint events of a session file.
 std::vector<HoldWindow> read_hold_windows(const fs::path& path) {
   std::vector<HoldWindow> out;
-  h5::File f = open_session_read(path);
-  if (!h5::exists(f, "events")) return out;
-  h5::Handle ds = h5::open_dataset(f, "events/json");
-  const auto d = h5::dims(ds);
-  if (d.empty() || d.front() == 0) return out;
-  h5::Handle ft(H5Dget_type(ds), H5Tclose);
-  const size_t sz = H5Tget_size(ft);
-  const size_t rows = size_t(d.front());
-  std::vector<char> buf(rows * sz + 1, 0);
-  h5::Handle mt(H5Tcopy(H5T_C_S1), H5Tclose);
-  H5Tset_size(mt, sz);
-  H5Tset_strpad(mt, H5T_STR_NULLPAD);
-  H5Tset_cset(mt, H5Tget_cset(ft));
-  if (H5Dread(ds, mt, H5S_ALL, H5S_ALL, H5P_DEFAULT, buf.data()) < 0)
-    throw Error(path.string() + ": cannot read /events/json");
-  for (size_t i = 0; i < rows; ++i) {
-    std::string s(buf.data() + i * sz, strnlen(buf.data() + i * sz, sz));
-    auto j = nlohmann::json::parse(s, nullptr, false);
+  for (const session::Event& e : session::read_events(open_session_read(path))) {
+    auto j = nlohmann::json::parse(e.json, nullptr, false);
     if (j.is_discarded() || j.value("event", "") != "calib_setpoint") continue;
     HoldWindow w;
     const std::string ph = j.value("phase", "");
@@ -711,7 +692,7 @@ void Calibrator::worker(std::shared_ptr<Run> run) {
     std::ofstream log(r.tick_log, std::ios::app);
     if (!log) NF_LOG_WARN("calibrate %s: %s: cannot write the tick log", r.subject.c_str(), r.tick_log.c_str());
     if (log.tellp() == 0)
-      log << "t_ns,phase,index,sp_phase,fd_x,fd_y,fd_z,u_x,u_y,u_z,fm_x,fm_y,fm_z,ft_x,ft_y,ft_z,supervisor,engaged\n";
+      session::write_tick_log_header(log);
     CalTick tk;
     CalPhase cur_phase = CalPhase::none;
     int cur_index = -1;
@@ -763,10 +744,12 @@ void Calibrator::worker(std::shared_ptr<Run> run) {
       const bool not_running = path_.state() != HapticPath::State::running;
       while (path_.ticks().pop(tk)) {
         any = true;
-        log << tk.t_ns << ',' << to_string(tk.phase) << ',' << tk.index << ',' << int(tk.sp_phase);
-        for (const double* v : {tk.desired, tk.command, tk.measured, tk.contact})
-          for (int k = 0; k < 3; ++k) log << ',' << v[k];
-        log << ',' << haptic::to_string(Supervisor::State(tk.sup_state)) << ',' << int(tk.engaged) << '\n';
+        session::TickRecord row{tk.t_ns, to_string(tk.phase), tk.index, int(tk.sp_phase), {}, {}, {}, {},
+                                haptic::to_string(Supervisor::State(tk.sup_state)), tk.engaged};
+        for (int k = 0; k < 3; ++k)
+          row.desired[k] = tk.desired[k], row.command[k] = tk.command[k], row.measured[k] = tk.measured[k],
+          row.contact[k] = tk.contact[k];
+        session::write_tick_row(log, row);
         const bool running = tk.sup_state == uint8_t(Supervisor::State::running);
         // Safety stop: the trace from shortly before the latch to the landing.
         if (!running && !latched_seen) {
@@ -995,17 +978,8 @@ void Calibrator::worker(std::shared_ptr<Run> run) {
 }
 
 void read_calibration_session(const std::filesystem::path& path) {
-  {
-    // What the recorder's append (recorder.cpp open_append) reads before it writes.
-    h5::File f = open_session_read(path);
-    if (!h5::has_attr(f, "format") || h5::get_attr_string(f, "format") != "nailforce-session")
-      throw Error(path.string() + ": not a nailforce session file");
-    for (const char* d : {"frames/images", "frames/t_ns", "frames/frame_id", "forces/t_ns", "forces/wrench",
-                          "pairing/wrench", "pairing/n_samples", "pairing/covered", "predictions/seq",
-                          "predictions/publish_t_ns", "predictions/force", "predictions/cov", "predictions/quality",
-                          "predictions/flags", "events/t_ns", "events/json"})
-      (void)h5::dims(h5::open_dataset(f, d));
-  }
+  // What the recorder's append (session/stream_writer.cpp) reads before it writes.
+  session::check_recording(path);
   (void)read_hold_windows(path);
 }
 
