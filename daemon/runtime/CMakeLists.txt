@@ -33,6 +33,17 @@ target_link_libraries(nf_runtime
          PkgConfig::SYSTEMD
   PRIVATE nf_warnings)
 
+# The calibration run's stages (docs/calibration.md; calibration_run.h). calibration.cpp, the
+# Calibrator itself, is listed with the haptic path in daemon/CMakeLists.txt.
+target_sources(nf_runtime PRIVATE
+  calibration_config.cpp
+  calibration_request.cpp
+  calibration_prechecks.cpp
+  calibration_ticks.cpp
+  calibration_fit.cpp
+  calibration_session.cpp
+)
+
 add_executable(nailforced main.cpp)
 target_link_libraries(nailforced PRIVATE nf_runtime nf_warnings)
 

@@ -7,7 +7,14 @@
 // calibrate_* commands, the 20 ms timer); the run itself is a worker thread (prechecks,
 // engage, draining the control thread's ticks, the fit), so the main epoll thread never
 // waits on it. The control thread flies the program (haptic_path.h). Status is a snapshot
-// under a mutex (never touched by the control thread).
+// under a mutex (never touched by the control thread). Every wait of the worker is on
+// CalibrationEnv::clock (Clock::wait_until), so a test drives a whole run on a ManualClock.
+//
+// Files: calibration.cpp (these calls, the worker that sequences the stages),
+// calibration_config.cpp, calibration_request.cpp (calibrate_start, resume, run state),
+// calibration_prechecks.cpp, calibration_ticks.cpp (flying: tick log, progress, stop trace),
+// calibration_fit.cpp (frame selection, fit, validate, report, model live),
+// calibration_session.cpp (reading the run's session); calibration_run.h is theirs.
 #include <atomic>
 #include <cstdint>
 #include <filesystem>
@@ -90,6 +97,19 @@ struct CalibrationEnv {
   sim::SwitchedContact* contact = nullptr;  // the sim rig's contact switch (null: real finger)
 };
 
+// A run's stage: `calibrate_status.state` ("idle": no run yet) and the status topic's
+// `"event": "calibrate"` stage. prechecks → engaging → running → fitting → done; a run ends
+// done, stopped (a safety or operator stop: resumable) or failed.
+enum class CalStage : uint8_t { idle, starting, prechecks, engaging, running, fitting, done, stopped, failed };
+const char* to_string(CalStage s) noexcept;
+// done, stopped, failed (and idle): no run in progress.
+bool finished(CalStage s) noexcept;
+
+namespace calib {
+struct Run;         // calibration_run.h
+class RunContext;
+}  // namespace calib
+
 struct CalError {
   std::string code;     // protocol error code: invalid_value, busy, latched, not_found, failed
   std::string message;
@@ -117,8 +137,10 @@ class Calibrator {
   void inject_exception() { path_.inject_exception(); }
 
  private:
-  struct Run;
-  void worker(std::shared_ptr<Run> run);
+  void worker(std::shared_ptr<calib::Run> run);
+  // The stages, in order; throws on a failure. prog: the program flown (the caller's, so it
+  // outlives the landing after a failure).
+  void sequence(calib::RunContext& ctx, Program& prog);
 
   CalibrationConfig cfg_;
   CalibrationEnv env_;
@@ -127,7 +149,7 @@ class Calibrator {
   std::thread thread_;
   std::atomic<bool> abort_{false};
   mutable std::mutex mu_;
-  std::shared_ptr<Run> run_;       // the current or last run (status)
+  std::shared_ptr<calib::Run> run_;  // the current or last run (status)
   nlohmann::json last_stop_;       // the last safety stop (reason, ramp, trace)
   struct PendingClear {
     uint64_t gen;
