@@ -95,8 +95,7 @@ class Bench {
   explicit Bench(const std::string& name) : dir_(name) {
     cfg = parse_calibration_config(toml::parse(kConfig));
     dev_ = haptic::make_haptic_device(cfg.haptic, haptic::HapticEnv{&clock});
-    sim_dev_ = dynamic_cast<haptic::SimHapticDevice*>(dev_.get());
-    path = std::make_unique<HapticPath>(*dev_, cfg.controller, cfg.supervisor, sim_dev_, &contact_->history());
+    path = std::make_unique<HapticPath>(*dev_, cfg.controller, cfg.supervisor, &contact_->history());
     RecorderConfig rc;
     rc.session_dir = dir_.p;
     rc.deflate = 0;
@@ -248,7 +247,6 @@ class Bench {
 
   TempDir dir_;
   std::unique_ptr<haptic::HapticDevice> dev_;
-  haptic::SimHapticDevice* sim_dev_ = nullptr;
   std::shared_ptr<sim::SwitchedContact> contact_ = std::make_shared<sim::SwitchedContact>(nullptr);
   sim::SimRig rig_{sim::RigSettings{}, contact_};
   SpscRing<ForceSample> rec_ring_{1 << 16};
