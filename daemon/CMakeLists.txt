@@ -18,10 +18,10 @@ add_executable(nailforce cli/main.cpp cli/atlas_commands.cpp)
 target_link_libraries(nailforce PRIVATE nf_offline nf_direction nf_client CLI11::CLI11 nf_warnings)
 add_subdirectory(runtime)
 
-# Issue 8: the calibration run (haptic path on the control thread, the orchestrator) and the
-# sim rig's plant-backed contact force; `nailforce calibrate`.
+# Issue 8: the sim rig's plant-backed contact force; the runtime's calibration run links the
+# controller and the offline pipeline (its sources: daemon/runtime/CMakeLists.txt);
+# `nailforce calibrate`.
 target_sources(nf_sim_rig PRIVATE sim/plant_contact.cpp)
-target_sources(nf_runtime PRIVATE runtime/haptic_path.cpp runtime/calibration.cpp)
 target_link_libraries(nf_runtime PUBLIC nf_control nf_offline)
 target_sources(nailforce PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/cli/calibrate_command.cpp)
 

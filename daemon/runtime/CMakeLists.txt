@@ -37,9 +37,11 @@ target_link_libraries(nf_runtime
          PkgConfig::SYSTEMD
   PRIVATE nf_warnings)
 
-# The calibration run's stages (docs/calibration.md; calibration_run.h). calibration.cpp, the
-# Calibrator itself, is listed with the haptic path in daemon/CMakeLists.txt.
+# The haptic path on the control thread and the calibration run, stage by stage
+# (docs/calibration.md; calibration_run.h).
 target_sources(nf_runtime PRIVATE
+  haptic_path.cpp
+  calibration.cpp
   calibration_config.cpp
   calibration_request.cpp
   calibration_prechecks.cpp

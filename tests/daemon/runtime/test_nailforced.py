@@ -53,6 +53,14 @@ class Base(unittest.TestCase):
         self.daemons.append(dm)
         return dm
 
+    def start_wrapped(self, wrap):
+        """A streaming daemon started through `wrap` (e.g. nftest.small_tmpfs_wrap)."""
+        dm = Daemon.__new__(Daemon)
+        nftest.Daemon.__init__(dm, NAILFORCED, self.d, write_config(self.d), wrap=wrap)
+        self.daemons.append(dm)
+        dm.wait_streaming()
+        return dm
+
 
 class ConfigTest(Base):
     def test_bad_values_name_the_key(self):
@@ -529,10 +537,7 @@ print(n)
         wrap = nftest.small_tmpfs_wrap(sess, "1m", "ro")
         if wrap is None:
             self.skipTest("cannot mount a tmpfs here (needs unshare -m or -rm, and mount)")
-        dm = Daemon.__new__(Daemon)
-        nftest.Daemon.__init__(dm, NAILFORCED, self.d, write_config(self.d), wrap=wrap)
-        self.daemons.append(dm)
-        dm.wait_streaming()
+        dm = self.start_wrapped(wrap)
         c = Client(dm.control)
         e = c.request(cmd="record_start", name="ro")
         self.assertEqual((e["type"], e["code"]), ("error", "io_error"), e)
@@ -653,10 +658,7 @@ print(n)
         wrap = nftest.small_tmpfs_wrap(sess, "20m")
         if wrap is None:
             self.skipTest("cannot mount a small tmpfs here (needs unshare -m or -rm, and mount)")
-        dm = Daemon.__new__(Daemon)
-        nftest.Daemon.__init__(dm, NAILFORCED, self.d, write_config(self.d), wrap=wrap)
-        self.daemons.append(dm)
-        dm.wait_streaming()
+        dm = self.start_wrapped(wrap)
         c = Client(dm.control)
         c.request(cmd="subscribe", topics=["status"])
         self.assertEqual(c.request(cmd="record_start", name="full")["type"], "reply")
