@@ -2,6 +2,7 @@
 """`nailforce calibrate` end to end on the sim rig (issue 8, docs/calibration.md): the real
 daemon, its real sockets and the real CLI, the simulated maglev plant pressing the
 simulated finger. python3 stdlib unittest.
+Over 500 lines: one method per CTest entry (nailforced_calibrate_<name>), one shared rig.
 
     test_calibrate.py NAILFORCED NAILFORCE SOURCE_DIR [unittest args]
 

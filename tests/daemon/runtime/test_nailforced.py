@@ -1,6 +1,8 @@
 #!/usr/bin/env python3
 """End-to-end tests of nailforced on the simulated rig, through real Unix sockets, a real
 NOTIFY_SOCKET, real signals and the real CLI (python3 stdlib unittest).
+Over 500 lines: one test class per CTest entry (nailforced_<Class>) sharing one fixture;
+the classes are the split, and each runs alone.
 
     test_nailforced.py NAILFORCED NAILFORCE MODEL.h5 C_CLIENT SOURCE_DIR [unittest args]
 """

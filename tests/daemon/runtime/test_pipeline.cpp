@@ -2,6 +2,7 @@
 // with the force ring (and its bounded wait for coverage), the control loop feeding the
 // rings, and the server's per-client drop-oldest queue. Deterministic: time moves only
 // when the code under test sleeps on the ManualClock.
+// Over 500 lines: three components' hand-offs that share one ManualClock harness.
 #include <sys/socket.h>
 #include <sys/un.h>
 #include <unistd.h>

@@ -1,6 +1,7 @@
 #!/usr/bin/env python3
 """`nailforce view` end to end (issue 10, docs/view.md): nailforced on the sim rig, the view
 process on 127.0.0.1:0, checked with urllib / http.client (python3 stdlib unittest).
+Over 500 lines: the page's endpoints and their access rules, one method each, one daemon.
 
     test_view.py NAILFORCED NAILFORCE MODEL.h5 SOURCE_DIR [unittest args]
 

@@ -1,5 +1,7 @@
 // Behaviour of the phantom finger: determinism, trajectories, timing, file format and
 // the coloration physiology it promises (seeds 000 §IV, 001 §IV/VIII, 002 §2).
+// Over 500 lines: one test per promise of docs/phantom.md; the force-model issue's
+// population splits it by family.
 #include <gtest/gtest.h>
 
 #include <unistd.h>
