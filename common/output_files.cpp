@@ -204,22 +204,32 @@ void write_file_atomically(const fs::path& target, const std::function<void(cons
   t.commit();
 }
 
-void write_file(const fs::path& file, const void* data, size_t size) {
-  const int fd = open(file.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0666);
-  if (fd < 0) throw Error(file.string() + ": cannot create (" + std::strerror(errno) + ")");
+int write_file_errno(const fs::path& file, const void* data, size_t size, bool durable, bool* at_open,
+                     unsigned mode) {
+  if (at_open) *at_open = false;
+  const int fd = open(file.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, mode_t(mode));
+  if (fd < 0) {
+    if (at_open) *at_open = true;
+    return errno;
+  }
   const char* p = static_cast<const char*>(data);
   size_t left = size;
-  while (left > 0) {
+  int err = 0;
+  while (left > 0 && err == 0) {
     const ssize_t n = ::write(fd, p, left);
     if (n < 0 && errno == EINTR) continue;
-    if (n <= 0) {
-      const int e = n < 0 ? errno : ENOSPC;
-      close(fd);
-      throw Error(file.string() + ": cannot write (" + std::strerror(e) + ")");
-    }
-    p += n, left -= size_t(n);
+    if (n <= 0) err = n < 0 ? errno : ENOSPC;
+    else p += n, left -= size_t(n);
   }
-  if (close(fd) != 0) throw Error(file.string() + ": cannot write (" + std::strerror(errno) + ")");
+  if (err == 0 && durable && ::fsync(fd) != 0) err = errno;
+  if (close(fd) != 0 && err == 0) err = errno;
+  return err;
+}
+
+void write_file(const fs::path& file, const void* data, size_t size) {
+  bool at_open = false;
+  if (const int e = write_file_errno(file, data, size, false, &at_open))
+    throw Error(file.string() + (at_open ? ": cannot create (" : ": cannot write (") + std::strerror(e) + ")");
 }
 
 void check_replaceable_dir(const fs::path& dir, const DirKind& kind) {

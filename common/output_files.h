@@ -64,6 +64,13 @@ void check_output_file(const fs::path& target, const std::vector<fs::path>& inpu
 // temporary is removed and the error passes on as an nf::Error naming `target`.
 void write_file_atomically(const fs::path& target, const std::function<void(const fs::path& tmp)>& write);
 
+// Writes `size` bytes at `data` to `file` (created or truncated with `mode` before the
+// umask), fsync'd before the close when `durable`, and closes it. Returns 0, or the errno of
+// the step that failed (a write that makes no progress is ENOSPC); *at_open says whether
+// that step was the open. For callers that word their own messages.
+int write_file_errno(const fs::path& file, const void* data, size_t size, bool durable = false,
+                     bool* at_open = nullptr, unsigned mode = 0666);
+
 // Writes `size` bytes at `data` (or `text`) to `file` (created or truncated) and closes it;
 // nf::Error naming `file` with the system's reason ("No space left on device") if any step
 // fails.

@@ -1,6 +1,5 @@
 #include "daemon/runtime/output_files.h"
 
-#include <fcntl.h>
 #include <unistd.h>
 
 #include <cerrno>
@@ -8,6 +7,7 @@
 #include <system_error>
 
 #include "common/error.h"
+#include "common/output_files.h"
 
 namespace nf::rt {
 
@@ -39,17 +39,9 @@ std::string free_stem(const fs::path& dir, const std::string& stem, const std::v
 
 void write_text_atomically(const fs::path& path, const std::string& text) {
   const fs::path tmp = path.string() + ".tmp";
-  const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
-  if (fd < 0) throw Error(path.string() + ": cannot write (" + tmp.filename().string() + "): " + std::strerror(errno));
-  size_t done = 0;
-  int err = 0;
-  while (done < text.size() && err == 0) {
-    const ssize_t n = ::write(fd, text.data() + done, text.size() - done);
-    if (n > 0) done += size_t(n);
-    else if (n < 0 && errno != EINTR) err = errno;
-  }
-  if (err == 0 && ::fsync(fd) != 0) err = errno;
-  if (::close(fd) != 0 && err == 0) err = errno;
+  bool at_open = false;
+  int err = out::write_file_errno(tmp, text.data(), text.size(), /*durable=*/true, &at_open, 0644);
+  if (at_open) throw Error(path.string() + ": cannot write (" + tmp.filename().string() + "): " + std::strerror(err));
   if (err == 0 && ::rename(tmp.c_str(), path.c_str()) != 0) err = errno;
   if (err != 0) {
     ::unlink(tmp.c_str());
