@@ -84,14 +84,14 @@ session::Session open_verbose(const std::string& path, bool quiet) {
   return s;
 }
 
-offline::FrameSet register_verbose(const session::Session& s, const RegistrationSettings& reg,
+FrameSet register_verbose(const session::Session& s, const RegistrationSettings& reg,
                                    const Common& c, bool keep_uncovered = false) {
   cli::TerminalProgress bar("registering", !c.quiet);
-  offline::FrameSet fs = offline::register_session(
+  FrameSet fs = offline::register_session(
       s, reg, c.pairing(), [&](size_t d, size_t t) { bar(d, t); }, c.threads, keep_uncovered);
   bar.finish();
   if (!c.quiet) {
-    std::fprintf(stderr, "%s\n", offline::describe(fs).c_str());
+    std::fprintf(stderr, "%s\n", describe(fs).c_str());
     for (const auto& p : fs.problems) std::fprintf(stderr, "  %s\n", p.c_str());
   }
   return fs;
@@ -249,15 +249,15 @@ int main(int argc, char** argv) {
       std::tie(reg.rows, reg.cols) = parse_resolution(resolution);
       reg.channel = channel_index(channel);
       reg.crop_aspect = crop_aspect;
-      offline::Method m = offline::parse_method(method_name);
+      Method m = parse_method(method_name);
       if (saturation) m.options.saturation = parse_saturation_method(*saturation), m.name += "+sat=" + *saturation;
       if (covariance) m.options.covariance = parse_covariance_method(*covariance), m.name += "+cov=" + *covariance;
       m.options.saturation_fraction = sat_fraction;
       out::check_output_file(fit_out, {fit_in});  // before the long work, not after it
       session::Session s = open_verbose(fit_in, c.quiet);
-      offline::FrameSet fs = register_verbose(s, reg, c);
-      offline::FitReport fr;
-      ModelFile mf = offline::fit(fs, reg, m, s, &fr);
+      FrameSet fs = register_verbose(s, reg, c);
+      FitReport fr;
+      ModelFile mf = nf::fit(fs, reg, m, s, &fr);
       mf.provenance["sessions"] = {fit_in};
       write_model(mf, fit_out);
       std::printf("wrote %s: method %s, %dx%d, %lld frames, fit %.2f s, lag tau %.3f s, shrinkage %.3f\n",
@@ -277,14 +277,14 @@ int main(int argc, char** argv) {
       if (*rep) offline::check_report_dir(rep_out);  // before the long work, not after it
       const ModelFile mf = read_model(mp);
       session::Session s = open_verbose(sp, c.quiet);
-      offline::FrameSet fs = register_verbose(s, mf.registration, c);
+      FrameSet fs = register_verbose(s, mf.registration, c);
       const offline::Validation v = offline::validate(mf, fs);
       if (*rep) {
         std::optional<offline::ResolutionStudy> study;
         if (!rep_study.empty()) {
           // The method the model was fitted with; for auto, what auto chose at its size.
           std::string name = mf.provenance.value("chosen_method", mf.method);
-          offline::Method m = offline::parse_method(name);
+          Method m = parse_method(name);
           const session::Session cal = open_verbose(rep_study, c.quiet);
           cli::TerminalProgress bar("resolution study", !c.quiet);
           study = offline::resolution_study(cal, s, m, mf.registration, c.pairing(), study_sizes, c.threads,
@@ -317,10 +317,10 @@ int main(int argc, char** argv) {
       out::check_output_file(pr_out, {pr_model, pr_session});  // before the long work
       const ModelFile mf = read_model(pr_model);
       session::Session s = open_verbose(pr_session, c.quiet);
-      offline::FrameSet fs = register_verbose(s, mf.registration, c, true);
+      FrameSet fs = register_verbose(s, mf.registration, c, true);
       Eigen::MatrixXd pf, pvar;
       Eigen::VectorXd pq;
-      offline::predict_all(mf, fs, pf, pvar, nullptr, &pq);  // lag-compensated on frame streams
+      predict_all(mf, fs, pf, pvar, nullptr, &pq);  // lag-compensated on frame streams
       std::string csv = "frame,t_ns,fx,fy,fz,sd_fx,sd_fy,sd_fz,quality,measured_fx,measured_fy,measured_fz\n";
       char line[512];
       for (Eigen::Index i = 0; i < fs.P.rows(); ++i) {

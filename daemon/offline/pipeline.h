@@ -59,15 +59,5 @@ struct Validation {
 
 Validation validate(const ModelFile& model, const FrameSet& fs);
 
-// The fit, the methods and the predictor are the estimator's (estimator/fit.h); their
-// names stay valid here for the offline commands.
-using nf::FrameSet;
-using nf::Method;
-using nf::FitReport;
-using nf::parse_method;
-using nf::method_names;
-using nf::fit;
-using nf::predict_all;
-using nf::describe;
 
 }  // namespace nf::offline

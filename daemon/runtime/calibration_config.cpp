@@ -33,7 +33,7 @@ CalibrationConfig parse_calibration_config(const toml::table& root) {
   c.trajectory = haptic::parse_trajectory_settings(tb.table("trajectory"), "calibrate.trajectory");
   c.method = tb.string("method", c.method);
   try {
-    (void)offline::parse_method(c.method);
+    (void)parse_method(c.method);
   } catch (const Error& e) {
     tb.refuse("method", std::string("a fit method (") + e.what() + ")");
   }

@@ -19,8 +19,8 @@ namespace nf::rt::calib {
 
 namespace {
 
-offline::FrameSet subset(const offline::FrameSet& a, const std::vector<Eigen::Index>& rows) {
-  offline::FrameSet b;
+FrameSet subset(const FrameSet& a, const std::vector<Eigen::Index>& rows) {
+  FrameSet b;
   b.rows = a.rows;
   b.cols = a.cols;
   b.P.resize(Eigen::Index(rows.size()), a.P.cols());
@@ -43,7 +43,7 @@ struct Selection {
 // fit_frames "hold_end": the frames whose exposure lies within the last hold_end_ms of a
 // completed hold; "all": every frame from the first calibration (validation) ramp to the
 // last calibration (validation) hold's end.
-Selection select_frames(const RunContext& ctx, const offline::FrameSet& all, const std::vector<HoldWindow>& windows) {
+Selection select_frames(const RunContext& ctx, const FrameSet& all, const std::vector<HoldWindow>& windows) {
   const CalibrationConfig& cfg = ctx.cfg;
   const double exp_ns = double(ctx.env.exposure_ns);
   Selection sel;
@@ -87,15 +87,15 @@ nlohmann::json fit_and_publish(RunContext& ctx) {
   RegistrationSettings reg;
   std::sscanf(cfg.resolution.c_str(), "%dx%d", &reg.rows, &reg.cols);
   PairingSettings pairing;
-  offline::FrameSet all = offline::register_session(s, reg, pairing, {}, 2);
+  FrameSet all = offline::register_session(s, reg, pairing, {}, 2);
   const Selection sel = select_frames(ctx, all, read_hold_windows(r.session));
   if (sel.cal.size() < 10)
-    throw Error("only " + std::to_string(sel.cal.size()) + " calibration frames usable (" + offline::describe(all) +
+    throw Error("only " + std::to_string(sel.cal.size()) + " calibration frames usable (" + describe(all) +
                 "): too few to fit");
-  const offline::FrameSet cal = subset(all, sel.cal), val = subset(all, sel.val);
-  const offline::Method method = offline::parse_method(r.method);
-  offline::FitReport fr;
-  ModelFile mf = offline::fit(cal, reg, method, s, &fr);
+  const FrameSet cal = subset(all, sel.cal), val = subset(all, sel.val);
+  const Method method = parse_method(r.method);
+  FitReport fr;
+  ModelFile mf = nf::fit(cal, reg, method, s, &fr);
   mf.provenance["sessions"] = {r.session.string()};
   mf.provenance["calibration"] = {{"subject", r.subject}, {"fit_frames", cfg.fit_frames},
                                   {"frames", sel.cal.size()}, {"trajectory", to_json(r.traj)}};

@@ -172,7 +172,7 @@ std::shared_ptr<Run> make_run(const nlohmann::json& b, const CalibrationConfig& 
   if (b.contains("method")) {
     if (!b["method"].is_string()) throw bad("\"method\" must be a fit method name");
     try {
-      (void)offline::parse_method(b["method"]);
+      (void)parse_method(b["method"]);
     } catch (const Error& e) {
       throw bad(e.what());
     }
