@@ -72,12 +72,7 @@ class ConfigTest(Base):
                  ("[estimator]\n", "[estimator]\nbogus_key = 1\n", "estimator.bogus_key"),
                  ("seed = 1\nsetpoints", "seed = -4\nsetpoints", "sim.seed")]
         for old, new, key in cases:
-            path = write_config(self.d)
-            with open(path) as f:
-                text = f.read()
-            self.assertIn(old, text)
-            with open(path, "w") as f:
-                f.write(text.replace(old, new, 1))
+            path = self.edited_config(old, new)
             # A start refuses each (so does --check: test_bad_driver_settings_...).
             r = subprocess.run([NAILFORCED, "--config", path], capture_output=True, text=True, timeout=20,
                                env=dict(os.environ, NOTIFY_SOCKET=""))
