@@ -17,9 +17,6 @@ target_link_libraries(nf_camera
   PUBLIC nf_settings ${OpenCV_LIBS} tomlplusplus::tomlplusplus PkgConfig::ARAVIS Threads::Threads
   PRIVATE nf_warnings)
 
-# Replay plays recorded sessions through the session reader when it is part of the build.
-if(TARGET nf_session)
-  target_sources(nf_camera PRIVATE replay_camera.cpp)
-  target_compile_definitions(nf_camera PRIVATE NF_CAMERA_HAVE_REPLAY=1)
-  target_link_libraries(nf_camera PUBLIC nf_session)
-endif()
+# Replay plays recorded sessions through the session reader (session/, a lower layer).
+target_sources(nf_camera PRIVATE replay_camera.cpp)
+target_link_libraries(nf_camera PUBLIC nf_session)

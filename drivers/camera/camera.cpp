@@ -13,9 +13,7 @@ namespace nf::camera {
 extern const bool kCameraAnchor_aravis;
 extern const bool kCameraAnchor_v4l2;
 extern const bool kCameraAnchor_sim;
-#ifdef NF_CAMERA_HAVE_REPLAY
 extern const bool kCameraAnchor_replay;
-#endif
 
 namespace {
 struct Registered {
@@ -31,11 +29,7 @@ std::mutex& registry_mu() {
   return m;
 }
 void touch_anchors() {
-  static volatile bool sink = kCameraAnchor_aravis && kCameraAnchor_v4l2 && kCameraAnchor_sim
-#ifdef NF_CAMERA_HAVE_REPLAY
-                              && kCameraAnchor_replay
-#endif
-      ;
+  static volatile bool sink = kCameraAnchor_aravis && kCameraAnchor_v4l2 && kCameraAnchor_sim && kCameraAnchor_replay;
   (void)sink;
 }
 }  // namespace

@@ -17,9 +17,7 @@ add_library(nf_force
 target_include_directories(nf_force PUBLIC ${NF_INCLUDE_ROOT})
 target_link_libraries(nf_force
   PUBLIC nf_common nf_settings Eigen3::Eigen tomlplusplus::tomlplusplus PkgConfig::MODBUS Threads::Threads
-  PRIVATE nf_session nf_warnings)
-# Replay of recorded sessions reads them through nf_session (session/, a lower layer).
-target_compile_definitions(nf_force PRIVATE NF_FORCE_WITH_SESSION=1)
+  PRIVATE nf_session nf_warnings)  # replay reads recorded sessions (session/, a lower layer)
 
 # Peers for tests, benchmarks and bench work on loopback: a Net F/T RDT simulator.
 # Not part of the daemon.

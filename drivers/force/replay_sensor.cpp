@@ -7,9 +7,7 @@
 #include "drivers/force/ati_can_sensor.h"
 #include "common/error.h"
 
-#ifdef NF_FORCE_WITH_SESSION
 #include "session/session.h"
-#endif
 
 namespace nf::force {
 
@@ -81,17 +79,12 @@ std::vector<RecordedSample> read_candump_samples(const std::string& path, uint8_
 }
 
 std::vector<RecordedSample> read_session_samples(const std::string& path) {
-#ifdef NF_FORCE_WITH_SESSION
   const session::Session s = session::open_session(path);
   std::vector<RecordedSample> out;
   out.reserve(s.forces.size());
   for (const ForceSample& f : s.forces) out.push_back({f.t_ns, f.w, 0});
   if (out.empty()) throw Error("session " + path + ": no force samples");
   return out;
-#else
-  throw Error("force.replay.path = \"" + path +
-              "\": replaying sessions needs the session reader (nf_session), which this build lacks");
-#endif
 }
 
 double median_rate_hz(const std::vector<RecordedSample>& d) {
