@@ -13,4 +13,11 @@ std::string utc_timestamp() {
   return buf;
 }
 
+std::string compact_utc_timestamp() {
+  std::string o;
+  for (char ch : utc_timestamp())
+    if (ch != ':' && ch != '-') o.push_back(ch);
+  return o;
+}
+
 }  // namespace nf

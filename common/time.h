@@ -7,5 +7,7 @@ namespace nf {
 
 // "2026-12-13T06:44:05Z"
 std::string utc_timestamp();
+// The same without separators, for file names: "20261213T064405Z"
+std::string compact_utc_timestamp();
 
 }  // namespace nf

@@ -35,13 +35,6 @@ bool valid_subject(const std::string& s) {
   return true;
 }
 
-std::string compact_utc_now() {
-  std::string s = utc_timestamp(), o;
-  for (char ch : s)
-    if (ch != ':' && ch != '-') o.push_back(ch);
-  return o;
-}
-
 CalError bad(const std::string& m) { return CalError{"invalid_value", m}; }
 
 // A number parameter in [lo, hi] into `out` (absent: unchanged).
@@ -138,7 +131,7 @@ void new_run(const nlohmann::json& b, const CalibrationConfig& cfg, const Calibr
   }
   run.traj = t;
   // The run's outputs never replace a file: a stem with any of them taken gets "-2", ...
-  const std::string base = "calib-" + run.subject + "-" + compact_utc_now();
+  const std::string base = "calib-" + run.subject + "-" + compact_utc_timestamp();
   const std::string stem = free_stem(env.session_dir, base, kRunOutputs);
   if (stem.empty()) throw CalError{"exists", (env.session_dir / base).string() + "*: every name for the run is taken"};
   run.session = env.session_dir / (stem + ".h5");

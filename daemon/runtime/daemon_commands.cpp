@@ -6,19 +6,9 @@
 #include <algorithm>
 #include <filesystem>
 
+#include "common/time.h"
+
 namespace nf::rt {
-
-namespace {
-
-std::string compact_utc() {
-  std::string s = utc_timestamp();  // 2026-12-13T06:44:05Z
-  std::string o;
-  for (char ch : s)
-    if (ch != ':' && ch != '-') o.push_back(ch);
-  return o;
-}
-
-}  // namespace
 
 const std::vector<Command>& command_table() {
   using I = Daemon::Impl;
@@ -101,7 +91,7 @@ void Daemon::Impl::cmd_record_start(const Request& r) {
   auto bad = [&](const std::string& msg) { server->error(r.client, r.id, "invalid_value", msg); };
     // A name the daemon makes up never collides ("-2", ...); a name given that exists is
     // refused below.
-    std::string name = free_stem(cfg.recorder.session_dir, "session-" + compact_utc(), {".h5"}) + ".h5";
+    std::string name = free_stem(cfg.recorder.session_dir, "session-" + compact_utc_timestamp(), {".h5"}) + ".h5";
     if (b.contains("name")) {
       const SessionName n = session_file_name(b["name"]);
       if (!n.ok) return bad(n.message);
