@@ -2,10 +2,6 @@
 # server, run state) and its executable. docs/daemon.md, docs/protocol.md.
 pkg_check_modules(SYSTEMD REQUIRED IMPORTED_TARGET libsystemd)
 
-add_library(nf_sim_rig ../sim/sim_rig.cpp)
-target_include_directories(nf_sim_rig PUBLIC ${NF_INCLUDE_ROOT})
-target_link_libraries(nf_sim_rig PUBLIC nf_settings nf_phantom nf_force tomlplusplus::tomlplusplus PRIVATE nf_warnings)
-
 # The socket protocol's framing and request validation alone (unit tests, fuzz_protocol).
 add_library(nf_protocol request_parse.cpp)
 target_include_directories(nf_protocol PUBLIC ${NF_INCLUDE_ROOT})
@@ -33,7 +29,7 @@ add_library(nf_runtime
 )
 target_include_directories(nf_runtime PUBLIC ${NF_INCLUDE_ROOT})
 target_link_libraries(nf_runtime
-  PUBLIC nf_protocol nf_estimator nf_direction nf_force nf_camera nf_sim_rig nlohmann_json::nlohmann_json Threads::Threads
+  PUBLIC nf_protocol nf_estimator nf_direction nf_force nf_camera nlohmann_json::nlohmann_json Threads::Threads
          PkgConfig::SYSTEMD
   PRIVATE nf_warnings)
 
@@ -50,8 +46,10 @@ target_sources(nf_runtime PRIVATE
   calibration_session.cpp
 )
 
+# main.cpp is the composition root: the runtime and the sim rig meet only here
+# (drivers/sim_world.h; scripts/layers.txt).
 add_executable(nailforced main.cpp)
-target_link_libraries(nailforced PRIVATE nf_runtime nf_warnings)
+target_link_libraries(nailforced PRIVATE nf_runtime nf_sim_rig nf_warnings)
 
 # The CLI's daemon subcommands (daemon/cli/daemon_commands.cpp) join the `nailforce` tool.
 target_sources(nailforce PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/../cli/daemon_commands.cpp)

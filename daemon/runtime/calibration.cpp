@@ -13,7 +13,7 @@
 
 #include "daemon/runtime/calibration_run.h"
 #include "daemon/runtime/log.h"
-#include "daemon/sim/plant_contact.h"
+#include "drivers/sim_world.h"
 #include "common/error.h"
 
 namespace nf::rt {
@@ -262,7 +262,7 @@ nlohmann::json Calibrator::status() const {
 void Calibrator::sequence(calib::RunContext& ctx, Program& prog) {
   calib::Run& r = ctx.r;
   ctx.stage(CalStage::prechecks, "");
-  if (env_.contact) env_.contact->use_plant(true, ctx.clock.now_ns());  // the plate clear of the pad
+  if (env_.sim) env_.sim->use_plant(true, ctx.clock.now_ns());  // the plate clear of the pad
   calib::run_prechecks(ctx);
   calib::start_recording(ctx);
   prog = calib::make_run_program(ctx);
@@ -275,7 +275,7 @@ void Calibrator::sequence(calib::RunContext& ctx, Program& prog) {
     ctx.wait_for([&] { return path_.state() == HapticPath::State::idle; }, 1000, 5);
   }
   calib::stop_recording(ctx);
-  if (env_.contact) env_.contact->use_plant(false, ctx.clock.now_ns());
+  if (env_.sim) env_.sim->use_plant(false, ctx.clock.now_ns());
   if (flight.latched) {
     const std::string why = flight.lost.empty()
                                 ? std::string(haptic::to_string(path_.reason())) + ": " + path_.reason_text()
@@ -310,7 +310,7 @@ void Calibrator::worker(std::shared_ptr<calib::Run> run) {
       calib::stop_recording(ctx);
     } catch (const std::exception&) {
     }
-    if (env_.contact) env_.contact->use_plant(false, ctx.clock.now_ns());
+    if (env_.sim) env_.sim->use_plant(false, ctx.clock.now_ns());
     ctx.fail(e.what());
   }
 }

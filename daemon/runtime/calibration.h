@@ -35,8 +35,8 @@
 #include "control/safety/supervisor.h"
 #include "control/trajectory.h"
 
-namespace nf::sim {
-class SwitchedContact;
+namespace nf::drivers {
+class SimWorld;
 }
 
 namespace nf::rt {
@@ -94,7 +94,7 @@ struct CalibrationEnv {
   std::function<void(const nlohmann::json&)> broadcast;          // a status-topic message
   std::function<std::string(const std::filesystem::path&)> load_model;  // returns the model id; throws
   int64_t exposure_ns = 8'000'000;         // the camera's exposure (hold-end frame selection). Unit: [ns]
-  sim::SwitchedContact* contact = nullptr;  // the sim rig's contact switch (null: real finger)
+  drivers::SimWorld* sim = nullptr;        // the simulated world: its contact switch (null: real finger)
 };
 
 // A run's stage: `calibrate_status.state` ("idle": no run yet) and the status topic's

@@ -57,7 +57,7 @@ void read_socket(Settings& s, const char* prefix, SocketConfig& c) {
 
 }  // namespace
 
-DaemonConfig parse_config(const toml::table& t, const std::filesystem::path& source) {
+DaemonConfig parse_config(const toml::table& t, const std::filesystem::path& source, const drivers::SimWorldKind& sim) {
   DaemonConfig c;
   c.source = source;
   c.raw = t;
@@ -170,7 +170,9 @@ DaemonConfig parse_config(const toml::table& t, const std::filesystem::path& sou
   }
   if (t.contains("sim")) {
     c.sim = true;
-    c.rig = sim::parse_rig_settings(file.table("sim"));
+    c.sim_table = file.table("sim");
+    if (!sim.check) throw Error("sim: this nailforced has no simulated rig built in (remove the [sim] table)");
+    sim.check(c.sim_table);
   }
   c.calibration = parse_calibration_config(t);
   if (c.calibration.enabled)
@@ -181,7 +183,7 @@ DaemonConfig parse_config(const toml::table& t, const std::filesystem::path& sou
   return c;
 }
 
-DaemonConfig load_config(const std::filesystem::path& path) {
+DaemonConfig load_config(const std::filesystem::path& path, const drivers::SimWorldKind& sim) {
   toml::table t;
   try {
     t = toml::parse_file(path.string());
@@ -191,7 +193,7 @@ DaemonConfig load_config(const std::filesystem::path& path) {
                 std::string(e.description()));
   }
   try {
-    return parse_config(t, path);
+    return parse_config(t, path, sim);
   } catch (const Error& e) {
     throw Error(path.string() + ": " + e.what());
   }

@@ -12,7 +12,7 @@
 #include <toml++/toml.h>
 
 #include "daemon/runtime/calibration.h"
-#include "daemon/sim/sim_rig.h"
+#include "drivers/sim_world.h"
 #include "common/error.h"
 
 namespace nf::rt {
@@ -72,8 +72,8 @@ struct DaemonConfig {
   toml::table camera;            // the [camera] table (validated by camera::check_camera_config)
   std::string force_backend;     // force.backend
   toml::table force;             // [force.<backend>] (validated by force::check_force_settings)
-  bool sim = false;              // a [sim] table is present: the simulated rig drives sim devices
-  sim::RigSettings rig;
+  bool sim = false;              // a [sim] table is present: the simulated world drives sim devices
+  toml::table sim_table;         // [sim] (validated by the SimWorldKind given to load_config)
   CalibrationConfig calibration;  // [haptic], [estop], [calibrate] (docs/calibration.md)
 };
 
@@ -90,8 +90,10 @@ class ConfigError : public Error {
 // force and haptic backends (and of every other [camera.<name>] table present) through the
 // drivers' own parsers, files named by estimator.model and estimator.atlas, the force
 // sensor's rate against control.rate_hz, the socket paths' length. `nailforced --check`
-// runs exactly this; so does every start and SIGHUP reload.
-DaemonConfig load_config(const std::filesystem::path& path);
-DaemonConfig parse_config(const toml::table& t, const std::filesystem::path& source);
+// runs exactly this; so does every start and SIGHUP reload. sim: the simulated world this
+// daemon was built with (drivers/sim_world.h; empty: none, and a [sim] table is refused).
+DaemonConfig load_config(const std::filesystem::path& path, const drivers::SimWorldKind& sim);
+DaemonConfig parse_config(const toml::table& t, const std::filesystem::path& source,
+                          const drivers::SimWorldKind& sim);
 
 }  // namespace nf::rt

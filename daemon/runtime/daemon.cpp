@@ -30,7 +30,8 @@ void Daemon::Impl::stop_all() {
   NF_LOG_INFO("stopped");
 }
 
-Daemon::Daemon(DaemonConfig cfg) : d_(std::make_unique<Impl>(std::move(cfg), *this)) {}
+Daemon::Daemon(DaemonConfig cfg, drivers::SimWorldKind sim)
+    : d_(std::make_unique<Impl>(std::move(cfg), std::move(sim), *this)) {}
 
 Daemon::~Daemon() {
   if (d_) d_->stop_all();

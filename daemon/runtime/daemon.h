@@ -17,7 +17,8 @@ namespace nf::rt {
 
 class Daemon final : public Server::Delegate {
  public:
-  explicit Daemon(DaemonConfig cfg);
+  // sim: the simulated world a [sim] table builds (drivers/sim_world.h); empty: none.
+  explicit Daemon(DaemonConfig cfg, drivers::SimWorldKind sim = {});
   ~Daemon() override;
   // Starts everything, serves until SIGTERM/SIGINT, stops cleanly. Returns the exit
   // code. Throws nf::Error for start-up failures (config, devices, sockets).

@@ -104,7 +104,7 @@ void Daemon::Impl::cmd_record_start(const Request& r) {
     }
     if (!meta.contains("source")) meta["source"] = "nailforced";
     meta["recorded_by"] = {{"pid", r.cred.pid}, {"uid", r.cred.uid}};
-    if (rig) meta["subject"] = rig->subject().id;
+    if (world) meta["subject"] = world->subject();
     std::error_code ec;
     std::filesystem::create_directories(cfg.recorder.session_dir, ec);
     if (ec)

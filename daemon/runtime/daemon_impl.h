@@ -34,12 +34,11 @@
 #include "daemon/runtime/preview.h"
 #include "daemon/runtime/recorder.h"
 #include "daemon/runtime/request_parse.h"
-#include "daemon/sim/plant_contact.h"
-#include "daemon/sim/sim_rig.h"
 #include "drivers/haptic/haptic_device.h"
 #include "drivers/camera/camera.h"
 #include "drivers/force/force_sensor.h"
 #include "drivers/replay_timeline.h"
+#include "drivers/sim_world.h"
 #include "estimator/direction/atlas_file.h"
 #include "common/error.h"
 #include "common/unique_fd.h"
@@ -73,20 +72,22 @@ struct PendingTare {
 };
 
 struct Daemon::Impl {
-  explicit Impl(DaemonConfig c, Daemon& owner) : cfg(std::move(c)), self(owner) {}
+  Impl(DaemonConfig c, drivers::SimWorldKind sim, Daemon& owner)
+      : cfg(std::move(c)), sim_kind(std::move(sim)), self(owner) {}
 
   DaemonConfig cfg;
+  drivers::SimWorldKind sim_kind;  // what a [sim] table builds (daemon/runtime/main.cpp)
   Daemon& self;
   MonotonicClock clock;
   int64_t start_ns = clock.now_ns();
   EventLoop loop;
   MainQueue mainq;
-  std::shared_ptr<sim::ScriptedProfile> profile;
-  std::shared_ptr<sim::SwitchedContact> contact;  // the script, or the haptic plant during a run
+  // The simulated world when [sim] is configured (else null); declared before every device
+  // and path that holds a part of it, so it outlives them.
+  std::unique_ptr<drivers::SimWorld> world;
   std::unique_ptr<haptic::HapticDevice> haptic_dev;
   std::unique_ptr<HapticPath> haptic_path;
   std::unique_ptr<Calibrator> calibrator;
-  std::unique_ptr<sim::SimRig> rig;
   ReplayTimeline replay_timeline;  // camera and force replays of one session: one time base
   std::unique_ptr<force::ForceSensor> sensor;
   std::unique_ptr<camera::Camera> camera;

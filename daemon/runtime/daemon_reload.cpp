@@ -37,16 +37,42 @@ std::string shown(const toml::table& t, const std::string& dotted) {
   return o.str();
 }
 
-// What SIGHUP applies while running (docs/daemon.md "Configuration"); every other key
-// takes effect only at restart.
+// What SIGHUP applies while running (docs/daemon.md "Configuration"), each key with how its
+// value is taken into the configuration in use; every other key takes effect only at
+// restart. One list: the keys reported as applied are the ones copied.
+struct Reloadable {
+  const char* key;
+  void (*take)(DaemonConfig& in_use, const DaemonConfig& read);
+};
+#define NF_RELOADABLE(key, member) \
+  Reloadable { key, [](DaemonConfig& a, const DaemonConfig& b) { a.member = b.member; } }
+const std::vector<Reloadable>& reloadables() {
+  static const std::vector<Reloadable> r = {
+      NF_RELOADABLE("daemon.log_level", log_level),
+      NF_RELOADABLE("estimator.model", estimator.model),
+      NF_RELOADABLE("estimator.max_quality", estimator.max_quality),
+      NF_RELOADABLE("estimator.max_gap_ms", estimator.max_gap_ms),
+      NF_RELOADABLE("estimator.half_window_ms", estimator.half_window_ms),
+      NF_RELOADABLE("estimator.coverage_wait_ms", estimator.coverage_wait_ms),
+      NF_RELOADABLE("estimator.lag_compensation", estimator.lag_compensation),
+      NF_RELOADABLE("server.client_queue", server.client_queue),
+      NF_RELOADABLE("server.max_line_bytes", server.max_line_bytes),
+      NF_RELOADABLE("server.status_interval_ms", server.status_interval_ms),
+      NF_RELOADABLE("server.max_clients", server.max_clients),
+      NF_RELOADABLE("recorder.flush_interval_ms", recorder.flush_interval_ms),
+      NF_RELOADABLE("recorder.deflate", recorder.deflate),
+      NF_RELOADABLE("recorder.session_dir", recorder.session_dir),
+  };
+  return r;
+}
+#undef NF_RELOADABLE
+
 const std::set<std::string>& reloadable_keys() {
-  static const std::set<std::string> k = {
-      "daemon.log_level",          "estimator.model",         "estimator.max_quality",
-      "estimator.max_gap_ms",      "estimator.half_window_ms", "estimator.coverage_wait_ms",
-      "estimator.lag_compensation",
-      "server.client_queue",       "server.max_line_bytes",   "server.status_interval_ms",
-      "server.max_clients",        "recorder.flush_interval_ms", "recorder.deflate",
-      "recorder.session_dir"};
+  static const std::set<std::string> k = [] {
+    std::set<std::string> s;
+    for (const Reloadable& r : reloadables()) s.insert(r.key);
+    return s;
+  }();
   return k;
 }
 
@@ -71,7 +97,7 @@ void Daemon::Impl::reload() {
   };
   DaemonConfig n;
   try {
-    n = load_config(cfg.source);
+    n = load_config(cfg.source, sim_kind);
   } catch (const Error& e) {
     ++reloads_refused;
     last_reload_error = e.what();
@@ -106,20 +132,7 @@ void Daemon::Impl::reload() {
   estimator->set_tuning(n.estimator);
   server->set_limits(n.server.client_queue, n.server.max_line_bytes, n.server.max_clients);
   recorder->set_tuning(n.recorder.flush_interval_ms, n.recorder.deflate);
-  cfg.log_level = n.log_level;
-  cfg.estimator.model = n.estimator.model;
-  cfg.estimator.max_quality = n.estimator.max_quality;
-  cfg.estimator.max_gap_ms = n.estimator.max_gap_ms;
-  cfg.estimator.half_window_ms = n.estimator.half_window_ms;
-  cfg.estimator.coverage_wait_ms = n.estimator.coverage_wait_ms;
-  cfg.estimator.lag_compensation = n.estimator.lag_compensation;
-  cfg.server.client_queue = n.server.client_queue;
-  cfg.server.max_line_bytes = n.server.max_line_bytes;
-  cfg.server.status_interval_ms = n.server.status_interval_ms;
-  cfg.server.max_clients = n.server.max_clients;
-  cfg.recorder.flush_interval_ms = n.recorder.flush_interval_ms;
-  cfg.recorder.deflate = n.recorder.deflate;
-  cfg.recorder.session_dir = n.recorder.session_dir;
+  for (const Reloadable& r : reloadables()) r.take(cfg, n);
 
   last_applied.clear();
   for (const auto& k : changed) {

@@ -34,13 +34,11 @@ void Daemon::Impl::setup() {
   deps.clock = &clock;
   deps.replay_timeline = &replay_timeline;
   if (cfg.sim) {
-    profile = std::make_shared<sim::ScriptedProfile>(cfg.rig, clock.now_ns());
-    contact = std::make_shared<sim::SwitchedContact>(profile);
-    rig = std::make_unique<sim::SimRig>(cfg.rig, contact);
-    truth = rig.get();
-    deps.renderer = [r = rig.get()](int64_t t_ns, cv::Mat& img) { r->render(t_ns, img); };
-    NF_LOG_INFO("sim rig: subject %s, %d setpoints, script period %.1f s, tau %.3f s", rig->subject().id.c_str(),
-                cfg.rig.setpoints, profile->duration_s(), rig->tau_s());
+    if (!sim_kind) throw ConfigError(cfg.source.string() + ": sim: this nailforced has no simulated rig built in");
+    world = sim_kind.make(cfg.sim_table, clock.now_ns());
+    truth = world.get();
+    deps.renderer = [w = world.get()](int64_t t_ns, cv::Mat& img) { w->render(t_ns, img); };
+    NF_LOG_INFO("%s", world->describe().c_str());
   }
   sensor = force::make_force_sensor(cfg.force_backend, cfg.force, force::SensorEnv{&clock, truth, &replay_timeline});
   try {  // the rate as the opened sensor reports it (--check compared the configured one)
@@ -72,8 +70,8 @@ void Daemon::Impl::setup() {
       clock, *frames, *ring_est, model, cfg.estimator, [this](const FrameResult& r, const camera::Frame& f) {
         preview->offer(r, f);
         nlohmann::json pj = prediction_json(r);
-        if (contact) {  // the sim rig's true contact force at mid-exposure (docs/protocol.md)
-          const Eigen::Vector3d t = contact->at(r.frame_t_ns);
+        if (world) {  // the sim rig's true contact force at mid-exposure (docs/protocol.md)
+          const Eigen::Vector3d t = world->contact_at(r.frame_t_ns);
           pj["sim_truth"] = {t[0], t[1], t[2]};
         }
         Line line = make_line(pj);
@@ -111,7 +109,7 @@ void Daemon::Impl::setup_calibration() {
   const CalibrationConfig& cc = cfg.calibration;
   haptic_dev = haptic::make_haptic_device(cc.haptic, haptic::HapticEnv{&clock});
   haptic_path = std::make_unique<HapticPath>(*haptic_dev, cc.controller, cc.supervisor,
-                                             contact ? &contact->history() : nullptr);
+                                             world ? &world->plant_sink() : nullptr);
   control->set_haptic(haptic_path.get());
   CalibrationEnv env;
   env.clock = &clock;
@@ -125,7 +123,7 @@ void Daemon::Impl::setup_calibration() {
   env.record_start = [this](const std::filesystem::path& p, const nlohmann::json& meta, bool append,
                             std::function<void(bool, const nlohmann::json&)> done) {
     nlohmann::json m = meta;
-    if (rig) m["sim_subject"] = rig->subject().id;
+    if (world) m["sim_subject"] = world->subject();
     recorder->request_start(p, m, [done](bool ok, const nlohmann::json& r) { done(ok, r); }, append);
   };
   env.record_stop = [this](std::function<void(bool, const nlohmann::json&)> done) {
@@ -153,7 +151,7 @@ void Daemon::Impl::setup_calibration() {
     const std::string backend = cfg.camera["backend"].value_or(std::string());
     env.exposure_ns = int64_t(cfg.camera[backend]["exposure_us"].value_or(8000)) * 1000;
   }
-  env.contact = contact.get();
+  env.sim = world.get();
   calibrator = std::make_unique<Calibrator>(cc, std::move(env), *haptic_path);
   NF_LOG_INFO("haptic: %s device (%s); calibration on the control socket", haptic_dev->info().backend.c_str(),
               haptic_dev->info().device.c_str());

@@ -7,7 +7,7 @@
 #include <limits>
 #include <stdexcept>
 
-#include "daemon/sim/plant_contact.h"
+#include "drivers/sim_world.h"
 
 namespace nf::rt {
 
@@ -91,7 +91,7 @@ Program::At Program::at(double t_s) const noexcept {
 }
 
 HapticPath::HapticPath(haptic::HapticDevice& dev, const haptic::ControllerSettings& cs,
-                       const haptic::SupervisorSettings& ss, sim::ContactHistory* history, size_t ring)
+                       const haptic::SupervisorSettings& ss, drivers::ContactSink* history, size_t ring)
     : dev_(dev), history_(history), ctrl_(cs), sup_(ss), ticks_(ring) {}
 
 void HapticPath::start(const Program* program, int64_t now_ns) noexcept {

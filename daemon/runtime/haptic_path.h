@@ -31,8 +31,8 @@
 #include "control/trajectory.h"
 #include "common/force.h"
 
-namespace nf::sim {
-class ContactHistory;
+namespace nf::drivers {
+class ContactSink;
 }
 
 namespace nf::rt {
@@ -109,7 +109,7 @@ class HapticPath {
   // every tick when it knows one (the sim plant: HapticDevice::true_contact_force), else
   // zero; null: nowhere.
   HapticPath(haptic::HapticDevice& dev, const haptic::ControllerSettings& cs, const haptic::SupervisorSettings& ss,
-             sim::ContactHistory* history, size_t ring = 16384);
+             drivers::ContactSink* history, size_t ring = 16384);
 
   // ---- control thread ----
   // wake_ns: when the loop got this tick's read back; sample: the force sample read this
@@ -153,7 +153,7 @@ class HapticPath {
   void land() noexcept;
 
   haptic::HapticDevice& dev_;
-  sim::ContactHistory* history_;
+  drivers::ContactSink* history_;
   haptic::Controller ctrl_;
   haptic::Supervisor sup_;
   SpscRing<CalTick> ticks_;

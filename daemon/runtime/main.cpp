@@ -11,6 +11,7 @@
 #include "daemon/runtime/file_probe.h"
 #include "daemon/runtime/log.h"
 #include "common/error.h"
+#include "daemon/sim/rig_world.h"
 #include "nailforce/version.h"
 
 namespace {
@@ -51,9 +52,12 @@ int main(int argc, char** argv) {
       return 64;
     }
   }
+  // The composition root: the one place that knows the sim rig (scripts/layers.txt: this
+  // file is its own layer above the runtime). The runtime sees it as a SimWorldKind.
+  const nf::drivers::SimWorldKind sim = nf::sim::rig_world_kind();
   nf::rt::DaemonConfig cfg;
   try {
-    cfg = nf::rt::load_config(config);
+    cfg = nf::rt::load_config(config, sim);
   } catch (const nf::Error& e) {
     NF_LOG_ERR("configuration refused: %s", e.what());
     return kExitConfig;
@@ -68,7 +72,7 @@ int main(int argc, char** argv) {
     if (n > 0) nf::rt::set_probe_executable(std::string(exe, size_t(n)));
   }
   try {
-    nf::rt::Daemon d(std::move(cfg));
+    nf::rt::Daemon d(std::move(cfg), sim);
     return d.run();
   } catch (const nf::rt::ConfigError& e) {
     NF_LOG_ERR("configuration refused: %s", e.what());

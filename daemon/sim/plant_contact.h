@@ -15,10 +15,11 @@
 #include <Eigen/Core>
 
 #include "daemon/sim/sim_rig.h"
+#include "drivers/sim_world.h"
 
 namespace nf::sim {
 
-class ContactHistory {
+class ContactHistory final : public drivers::ContactSink {
  public:
   // capacity: slots kept (rounded up to a power of two); 8192 is 16 s at 500 Hz.
   explicit ContactHistory(size_t capacity = 8192);
@@ -26,7 +27,7 @@ class ContactHistory {
   ContactHistory& operator=(const ContactHistory&) = delete;
 
   // One writer (the control thread). t_ns must not decrease.
-  void publish(int64_t t_ns, const Eigen::Vector3d& f_n) noexcept;
+  void publish(int64_t t_ns, const Eigen::Vector3d& f_n) noexcept override;
   // Any thread: the newest force published at or before t_ns; the oldest one kept when t_ns
   // is older than all of them; zero when nothing was published.
   Eigen::Vector3d at(int64_t t_ns) const noexcept;

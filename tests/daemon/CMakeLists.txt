@@ -25,10 +25,16 @@ add_test(NAME cli_hostile_writes
 set_tests_properties(cli_hostile_writes PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 180)
 add_subdirectory(runtime)
 
-# Issue 8: the daemon's haptic path and the plant-backed sim contact, on a ManualClock.
+# Issue 8: the daemon's haptic path on the sim plant, on a ManualClock, publishing into the
+# sim rig's contact history.
 nf_add_gtest(test_haptic_path
   SOURCES runtime/test_haptic_path.cpp
-  LIBS nf_runtime)
+  LIBS nf_runtime nf_sim_rig)
+
+# Issue 16: the sim rig as the daemon's simulated world, chosen by configuration.
+nf_add_gtest(test_sim_world
+  SOURCES sim/test_sim_world.cpp
+  LIBS nf_sim_rig nf_runtime)
 
 # Issue 8: `nailforce calibrate` end to end on the sim rig (tests/daemon/runtime/test_calibrate.py).
 foreach(t test_coarse_run_end_to_end_model_live_and_predictions_track_truth

@@ -1,4 +1,4 @@
-# Fuzz targets (docs/reliability.md, "Bad input"). Each target_<name>.cpp is built
+# Fuzz targets (docs/reliability.md, "Bad input"), NAME:LIB[+LIB]. Each fuzz_<name>.cpp is built
 #  - always, against replay_main.cpp, as CTest test fuzz_replay.<name>: the checked-in
 #    corpus (corpus/<name>/) and every crash found so far (regressions/<name>/);
 #  - with -DNF_FUZZ=ON and clang, as a libFuzzer binary fuzz_<name> (scripts/fuzz builds
@@ -9,7 +9,7 @@ set(NF_FUZZ_TARGETS
   robotiq_stream:nf_force
   csv:nf_session
   import_dir:nf_session
-  config:nf_runtime
+  config:nf_runtime+nf_sim_rig
   protocol:nf_protocol
   model_file:nf_estimator
   session_file:nf_session
@@ -18,7 +18,9 @@ foreach(entry ${NF_FUZZ_TARGETS})
   string(REPLACE ":" ";" parts ${entry})
   list(GET parts 0 name)
   list(GET parts 1 lib)
-  if(NOT TARGET ${lib})
+  string(REPLACE "+" ";" lib "${lib}")  # LIB+LIB: more than one library
+  list(GET lib 0 first_lib)
+  if(NOT TARGET ${first_lib})
     continue()
   endif()
   set(corpus_name ${name})

@@ -6,13 +6,15 @@
 
 #include "daemon/runtime/config.h"
 #include "common/error.h"
+#include "daemon/sim/rig_world.h"
 #include "tests/fuzz/fuzz_target.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   const std::string_view text(reinterpret_cast<const char*>(data), size);
   try {
     const toml::table t = toml::parse(text, std::string_view("fuzz.toml"));
-    (void)nf::rt::parse_config(t, "fuzz.toml");
+    static const nf::drivers::SimWorldKind sim = nf::sim::rig_world_kind();  // as nailforced's main
+    (void)nf::rt::parse_config(t, "fuzz.toml", sim);
   } catch (const toml::parse_error&) {
   } catch (const nf::Error&) {
   }

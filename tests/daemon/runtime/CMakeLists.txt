@@ -59,11 +59,11 @@ set_tests_properties(nailforced_unit_verify PROPERTIES SKIP_RETURN_CODE 77 TIMEO
 # The runtime's hand-offs and pipeline logic, on a ManualClock where time matters.
 nf_add_gtest(test_daemon_runtime
   SOURCES test_handoffs.cpp test_pipeline.cpp test_recorder.cpp test_output_files.cpp
-  LIBS nf_runtime)
+  LIBS nf_runtime nf_phantom)
 
 # A whole calibration run in-process on a ManualClock: Calibrator, HapticPath on the sim
 # plant, Recorder, the sim rig's finger (docs/calibration.md).
-nf_add_gtest(test_calibrator SOURCES test_calibrator.cpp LIBS nf_runtime)
+nf_add_gtest(test_calibrator SOURCES test_calibrator.cpp LIBS nf_runtime nf_sim_rig)
 
 # The socket protocol's framing and request validation (daemon/runtime/request_parse.h).
 nf_add_gtest(test_request_parse SOURCES test_request_parse.cpp LIBS nf_protocol)

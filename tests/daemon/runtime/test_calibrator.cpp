@@ -34,8 +34,7 @@
 #include "daemon/runtime/haptic_path.h"
 #include "daemon/runtime/model_slot.h"
 #include "daemon/runtime/recorder.h"
-#include "daemon/sim/plant_contact.h"
-#include "daemon/sim/sim_rig.h"
+#include "daemon/sim/rig_world.h"
 #include "common/clock.h"
 #include "drivers/haptic/haptic_device.h"
 #include "drivers/haptic/sim_device.h"
@@ -95,7 +94,7 @@ class Bench {
   explicit Bench(const std::string& name) : dir_(name) {
     cfg = parse_calibration_config(toml::parse(kConfig));
     dev_ = haptic::make_haptic_device(cfg.haptic, haptic::HapticEnv{&clock});
-    path = std::make_unique<HapticPath>(*dev_, cfg.controller, cfg.supervisor, &contact_->history());
+    path = std::make_unique<HapticPath>(*dev_, cfg.controller, cfg.supervisor, &world_->plant_sink());
     RecorderConfig rc;
     rc.session_dir = dir_.p;
     rc.deflate = 0;
@@ -160,7 +159,7 @@ class Bench {
       return loaded_->id;
     };
     e.exposure_ns = 8 * kMs;
-    e.contact = contact_.get();
+    e.sim = world_.get();
     return e;
   }
 
@@ -171,7 +170,7 @@ class Bench {
     const int64_t t = clock.now_ns();
     ForceSample s;
     s.t_ns = t;
-    s.w = rig_.at(t);
+    s.w = world_->at(t);
     const bool sample = !dropout;
     if (sample) {
       samples_.push_back(s);
@@ -227,7 +226,7 @@ class Bench {
     while (next_frame_t_ + ps_.half_window_ns + 2 * kMs <= now) {
       const int64_t t = next_frame_t_;
       next_frame_t_ += 33'333'333;
-      rig_.render(t, image_);
+      world_->render(t, image_);
       ++frames_;
       if (!recording_) continue;
       FrameResult r;
@@ -247,8 +246,9 @@ class Bench {
 
   TempDir dir_;
   std::unique_ptr<haptic::HapticDevice> dev_;
-  std::shared_ptr<sim::SwitchedContact> contact_ = std::make_shared<sim::SwitchedContact>(nullptr);
-  sim::SimRig rig_{sim::RigSettings{}, contact_};
+  // The sim rig as the daemon sees it (drivers/sim_world.h); no script: zero force outside
+  // the run.
+  std::unique_ptr<drivers::SimWorld> world_ = sim::make_rig_world(sim::RigSettings{}, nullptr);
   SpscRing<ForceSample> rec_ring_{1 << 16};
   std::unique_ptr<Recorder> rec_;
   std::vector<ForceSample> samples_;

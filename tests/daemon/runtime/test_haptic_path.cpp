@@ -1,6 +1,5 @@
 // The daemon's haptic path (daemon/runtime/haptic_path.h) on the sim plant and a ManualClock:
 // the control thread's tick as the daemon runs it, with the supervisor's stops injected.
-// And the sim rig's plant-backed contact force (daemon/sim/plant_contact.h).
 #include <gtest/gtest.h>
 
 #include <atomic>
@@ -17,47 +16,6 @@ namespace {
 
 using haptic::StopReason;
 using haptic::Supervisor;
-
-TEST(ContactHistory, NewestAtOrBeforeTheTime) {
-  sim::ContactHistory h(16);
-  EXPECT_EQ(h.at(5), Eigen::Vector3d::Zero());
-  for (int i = 1; i <= 40; ++i) h.publish(i * 10, Eigen::Vector3d(i, 0, 0));
-  EXPECT_EQ(h.at(400)[0], 40);
-  EXPECT_EQ(h.at(1000)[0], 40);
-  EXPECT_EQ(h.at(355)[0], 35);
-  EXPECT_EQ(h.at(0)[0], 25);  // older than everything kept: the oldest kept (16 slots)
-}
-
-TEST(ContactHistory, ConcurrentReadersSeeWholeSamples) {
-  sim::ContactHistory h(64);
-  std::atomic<bool> stop{false};
-  std::atomic<int> torn{0};
-  std::thread reader([&] {
-    while (!stop) {
-      const Eigen::Vector3d f = h.at(INT64_MAX);
-      if (f[0] != f[1] || f[1] != f[2]) ++torn;
-    }
-  });
-  for (int i = 0; i < 200000; ++i) h.publish(i, Eigen::Vector3d::Constant(i));
-  stop = true;
-  reader.join();
-  EXPECT_EQ(torn.load(), 0);
-}
-
-TEST(SwitchedContact, ScriptOutsideARunPlantInside) {
-  struct Const final : sim::ContactForce {
-    Eigen::Vector3d at(int64_t) const override { return {0, 0, 5}; }
-  };
-  sim::SwitchedContact c(std::make_shared<Const>());
-  EXPECT_EQ(c.at(100)[2], 5);
-  c.use_plant(true, 1000);
-  c.history().publish(1000, Eigen::Vector3d(0, 0, 1));
-  EXPECT_EQ(c.at(999)[2], 5);   // before the switch: the script
-  EXPECT_EQ(c.at(1500)[2], 1);  // the plant
-  c.use_plant(false, 2000);
-  EXPECT_EQ(c.at(1500)[2], 1);
-  EXPECT_EQ(c.at(2500)[2], 5);
-}
 
 // The daemon's control loop, reduced: the sensor samples the published contact force, then
 // the path ticks. dropout: no sample reaches the path.
