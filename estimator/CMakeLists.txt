@@ -7,6 +7,7 @@ add_library(nf_estimator
   response_curve.cpp
   linear_model.cpp
   dynamics.cpp
+  pixel_lag.cpp
   model_selection.cpp
   model_file.cpp
   poly_model.cpp
