@@ -8,6 +8,7 @@ add_library(nf_estimator
   linear_model.cpp
   dynamics.cpp
   pixel_lag.cpp
+  lag_clusters.cpp
   model_selection.cpp
   model_file.cpp
   poly_model.cpp

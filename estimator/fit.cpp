@@ -7,6 +7,7 @@
 
 #include "common/error.h"
 #include "estimator/dynamics.h"
+#include "estimator/lag_clusters.h"
 #include "estimator/model_selection.h"
 #include "estimator/poly_model.h"
 #include "nailforce/version.h"
@@ -14,7 +15,8 @@
 namespace nf {
 
 std::vector<std::string> method_names() {
-  return {"002", "002-robust", "lag", "cv", "lag-cv", "poly", "lag-poly", "001-linear", "001-sigmoid", "001-lwls", "auto"};
+  return {"002",        "002-robust",  "lag",      "cv",  "lag-cv", "poly", "lag-poly",
+          "001-linear", "001-sigmoid", "001-lwls", "dyn", "auto"};
 }
 
 Method parse_method(const std::string& name) {
@@ -42,6 +44,7 @@ Method parse_method(const std::string& name) {
   if (name == "cv" || name == "lag-cv") m.cv_shrinkage = true;
   if (name == "poly" || name == "lag-poly") m.poly = true, m.options.gate = true;
   if (name == "auto") m.select = true;
+  if (name == "dyn") m.dyn = m.lag = true;  // `model` stays the whole-frame lag model
   if (m.lag || m.cv_shrinkage || m.poly || m.select) return m;
   std::string all;
   for (const auto& n : method_names()) all += (all.empty() ? "" : ", ") + n;
@@ -111,19 +114,11 @@ struct LagFit {
   Eigen::Vector3d q;
 };
 
-// τ maximising fit quality: the in-sample prediction error of the fit against the lagged
-// force, each axis relative to the target's variance (so a smoother target is not
-// rewarded for being smaller).
+// τ maximising fit quality (lag_fit_score, estimator/lag_clusters.h).
 LagFit fit_lag(const FrameSet& fs, const session::Session& s, const FitOptions& options) {
   const ForceStream fsm = force_stream(s);
   const std::vector<double> ft = seconds(fs.t_ns, fsm.t0_ns);
-  auto score = [&](double tau) {
-    const Eigen::MatrixXd target = lagged_force(fsm, ft, tau);
-    const LinearModel m = fit_linear(fs.P, target, fs.rows, fs.cols, options);
-    const Eigen::MatrixXd pred = (fs.P.rowwise() - m.a.transpose()) * m.C.transpose();
-    const Eigen::MatrixXd c = target.rowwise() - target.colwise().mean();
-    return ((pred - target).colwise().squaredNorm().array() / c.colwise().squaredNorm().array()).sum();
-  };
+  auto score = [&](double tau) { return lag_fit_score(fs.P, lagged_force(fsm, ft, tau), fs.rows, fs.cols, options); };
   const TauEstimate e = estimate_tau(kTauGrid, score);
   LagFit lf;
   lf.tau_s = e.tau_s;
@@ -190,6 +185,56 @@ Eigen::MatrixXd sd_of(const std::vector<Eigen::Matrix3d>& cov) {
   Eigen::MatrixXd sd(Eigen::Index(cov.size()), 3);
   for (size_t i = 0; i < cov.size(); ++i) sd.row(Eigen::Index(i)) = cov[i].diagonal().cwiseSqrt().transpose();
   return sd;
+}
+
+Eigen::MatrixXd columns(const Eigen::MatrixXd& P, const std::vector<int>& cols) {
+  Eigen::MatrixXd out(P.rows(), Eigen::Index(cols.size()));
+  for (size_t j = 0; j < cols.size(); ++j) out.col(Eigen::Index(j)) = P.col(cols[j]);
+  return out;
+}
+
+// Method dyn: the lag clusters (estimator/lag_clusters.h) beside the whole-frame lag model,
+// their σ calibrated by 5-fold CV as every method's is: out-of-fold cluster estimates (runs
+// of frames dealt to the folds), through the smoother, against the measured force.
+void fit_dyn(const FrameSet& fs, const session::Session& s, const FitOptions& options, bool can_cv, ModelFile& mf,
+             nlohmann::json& selection, Eigen::Vector3d& cv_rms_out) {
+  const ForceStream fsm = force_stream(s);
+  const std::vector<double> ft = seconds(fs.t_ns, fsm.t0_ns);
+  PixelLags pl;
+  LagClusterModel& lc = mf.clusters;
+  lc = fit_lag_clusters(fs.P, ft, fsm.t, fsm.f, fs.rows, fs.cols, options, PixelLagSettings{}.tau_grid, &pl);
+  std::vector<int> sizes;
+  for (const auto& px : lc.pixels) sizes.push_back(int(px.size()));
+  selection["dyn_tau_s"] = lc.tau_s;
+  selection["dyn_cluster_pixels"] = sizes;
+  selection["dyn_heldout_sse"] = pl.heldout_sse;
+  selection["dyn_heldout_sse_single_tau"] = pl.heldout_sse_single;
+  if (!can_cv) return;
+  const Eigen::Index k = fs.P.rows();
+  const int K = lc.clusters();
+  std::vector<Eigen::MatrixXd> z(size_t(k), Eigen::MatrixXd(K, 3)), zv(size_t(k), Eigen::MatrixXd(K, 3));
+  for (int c = 0; c < K; ++c) {
+    const std::vector<int>& px = lc.pixels[size_t(c)];
+    const Eigen::MatrixXd target = lagged_force(fsm, ft, lc.tau_s[size_t(c)]);
+    const CvPredictions cvp = cv_predict(columns(fs.P, px), target, kFolds,
+                                         make_fitter(1, int(px.size()), options, false), cov_block(k));
+    // Each cluster's σ calibrated against its own lagged force, out of fold: the filter
+    // weighs the clusters by how well each really estimates its state.
+    const Eigen::Vector3d scale = coverage_scale(cvp.F - target, sd_of(cvp.cov));
+    lc.models[size_t(c)].cov_scale = scale;
+    const Eigen::RowVector3d s2 = scale.cwiseAbs2().transpose();
+    for (Eigen::Index i = 0; i < k; ++i) {
+      const bool ok = cvp.F.row(i).allFinite() && cvp.cov[size_t(i)].allFinite();
+      z[size_t(i)].row(c) = ok ? Eigen::RowVector3d(cvp.F.row(i)) : Eigen::RowVector3d::Zero();
+      zv[size_t(i)].row(c) = ok ? Eigen::RowVector3d(cvp.cov[size_t(i)].diagonal().transpose().cwiseProduct(s2))
+                                : Eigen::RowVector3d::Constant(INFINITY);
+    }
+  }
+  const Eigen::Vector3d q = fit_multi_lag_noise(ft, z, zv, lc.filter_settings(lc.q_n2_per_s));
+  Eigen::MatrixXd F, Fv;
+  smooth_multi_lag(ft, z, zv, lc.filter_settings(q), F, Fv);
+  lc.cov_scale = coverage_scale(F - fs.F, Fv.cwiseSqrt());
+  cv_rms_out = rms_finite(F, fs.F);
 }
 
 }  // namespace
@@ -306,6 +351,7 @@ ModelFile fit(const FrameSet& fs, const RegistrationSettings& reg, const Method&
     chosen = lag ? (poly ? "lag-poly" : cv ? "lag-cv" : "lag") : (poly ? "poly" : cv ? "cv" : "002-robust");
   }
   mf.model = make_fitter(fs.rows, fs.cols, options, poly)(fs.P, target);
+  if (method.dyn) fit_dyn(fs, s, options, can_cv, mf, selection, cv_rms_chosen);
   if ((method.calibrate_cov || method.select) && can_cv) {
     mf.model.cov_scale = coverage_scale(cvp.F - fs.F, sd_of(cvp.cov));
     if (lag && sequence) {
@@ -339,6 +385,7 @@ ModelFile fit(const FrameSet& fs, const RegistrationSettings& reg, const Method&
       {"shrinkage", mf.model.shrinkage},
       {"shrinkage_by", cv ? "cross-validation" : "analytic"},
       {"lag_tau_s", mf.lag.tau_s},
+      {"lag_clusters_tau_s", mf.clusters.tau_s},
       {"response", poly ? "quadratic+shear-cubes" : "linear"},
       {"min_correlation", options.min_correlation},
       {"gated", mf.model.gate.size() > 0},
@@ -373,6 +420,26 @@ bool predict_all(const ModelFile& model, const FrameSet& fs, Eigen::MatrixXd& F,
   }
   if (F_raw) *F_raw = Z;
   const std::vector<double> t = k ? seconds(fs.t_ns, fs.t_ns.front()) : std::vector<double>{};
+  if (k > 0 && !model.clusters.empty()) {
+    // dyn: every frame through the multi-lag estimator, a single frame at steady state.
+    const LagClusterModel& lc = model.clusters;
+    const LagClusterPredictor cp(lc);
+    std::vector<Eigen::MatrixXd> z(static_cast<size_t>(k)), zv(static_cast<size_t>(k));
+    for (Eigen::Index i = 0; i < k; ++i) cp.estimate(fs.P.row(i).transpose(), z[size_t(i)], zv[size_t(i)]);
+    const Eigen::Vector3d q = fit_multi_lag_noise(t, z, zv, lc.filter_settings(lc.q_n2_per_s));
+    smooth_multi_lag(t, z, zv, lc.filter_settings(q), F, Fvar);
+    const Eigen::RowVector3d s2 = lc.cov_scale.cwiseAbs2().transpose();
+    for (Eigen::Index i = 0; i < k; ++i) {
+      Fvar.row(i) = Fvar.row(i).cwiseProduct(s2);
+      // No cluster measured this frame and none before it in its stream: flagged.
+      if (!Fvar.row(i).allFinite() || Fvar.row(i).maxCoeff() > 1e5) F.row(i).setConstant(NAN), Fvar.row(i).setConstant(NAN);
+    }
+    if (cov) {
+      cov->resize(size_t(k));
+      for (Eigen::Index i = 0; i < k; ++i) (*cov)[size_t(i)] = Fvar.row(i).transpose().asDiagonal();
+    }
+    return true;
+  }
   if (k == 0 || !(model.lag.tau_s > 0) || !is_stream(t, model.lag.max_gap_s)) {
     F = Z, Fvar = Zvar;
     if (cov) *cov = std::move(C);

@@ -51,6 +51,10 @@ struct FrameSet {
 //               (001 eq. 3, §IV-B) instead of 002's 4th-order polynomial
 //   001-lwls    001-linear with the range from the locally weighted least-squares curve
 //               (001 §IV-B; Gaussian kernel K_w = 0.75 N, estimator/response_curve.h)
+//   dyn         per-pixel coloration lags (issue 17; estimator/lag_clusters.h): each pixel's
+//               τ from the force history, the pixels in lag clusters, a 002-robust model
+//               per cluster against its lagged force, predictions by the multi-lag state
+//               estimator (smoother offline, causal live; single frames at steady state)
 //   auto        by 5-fold CV on the calibration session only (runs of frames dealt to the
 //               folds): the lag model when its lag-compensated out-of-fold predictions are
 //               closer to the measured force than the plain model's; CV λ when it beats
@@ -65,6 +69,7 @@ struct Method {
   bool cv_shrinkage = false;  // λ by cross-validation instead of the analytic one
   bool poly = false;          // polynomial (quadratic + shear cubes) response
   bool select = false;        // auto: choose among the candidates by CV
+  bool dyn = false;           // per-pixel lags and the multi-lag state estimator
   bool calibrate_cov = true;  // cov_scale by CV (5 extra fits)
 };
 Method parse_method(const std::string& name);  // throws nf::Error

@@ -9,6 +9,7 @@
 
 #include "common/time.h"
 #include "estimator/dynamics.h"
+#include "estimator/lag_clusters.h"
 #include "estimator/linear_model.h"
 #include "estimator/registration.h"
 
@@ -29,6 +30,10 @@ struct ModelFile {
   // from 5-fold CV of compensated predictions on the calibration session, as
   // model.cov_scale is for raw ones. Dataset lag_cov_scale; absent: 1.
   Eigen::Vector3d lag_cov_scale = Eigen::Vector3d::Ones();
+  // Method `dyn` (issue 17): the pixels' own lags, a model per lag cluster; predictions go
+  // through the multi-lag state estimator. Optional in the file (group lag_clusters);
+  // absent or empty: not a `dyn` model. `model` then stays the whole-frame lag model.
+  LagClusterModel clusters;
   // subject, sessions, frame counts, settings, software version, creation time
   nlohmann::json provenance = nlohmann::json::object();
 };

@@ -138,9 +138,21 @@ PixelLags fit_pixel_lags(const Eigen::Ref<const Eigen::MatrixXd>& P, const std::
   }
   out.heldout_sse = best_score;
   out.heldout_sse_single = best_single;
-  for (int g : best_set) out.tau_s.push_back(grid[size_t(g)]);
   out.cluster.resize(N);
   for (Eigen::Index j = 0; j < N; ++j) out.cluster(j) = best_in(out.sse, j, best_set);
+  // Each cluster's τ refined between grid points: the vertex of the parabola through its
+  // pixels' summed residual at its grid τ and the neighbours (estimate_tau).
+  for (size_t c = 0; c < best_set.size(); ++c) {
+    const TauEstimate e = estimate_tau(grid, [&](double tau) {
+      const long g = std::lower_bound(grid.begin(), grid.end(), tau) - grid.begin();
+      double sum = 0;
+      for (Eigen::Index j = 0; j < N; ++j)
+        if (out.cluster(j) == int(c)) sum += out.sse(j, g);
+      return sum;
+    });
+    out.tau_s.push_back(e.tau_s);
+  }
+  std::sort(out.tau_s.begin(), out.tau_s.end());
   return out;
 }
 
@@ -179,19 +191,21 @@ void MultiLagFilter::start(const Eigen::Ref<const Eigen::MatrixXd>& z, const Eig
     P_[a].setConstant(n, n, kUnknown);
     for (int c = 0; c < k_; ++c) P_[a](c + 1, c + 1) += 0.5 * s_.q_n2_per_s(a) * s_.tau_s[size_t(c)];
   }
-  measure(z, z_var);
+  measure(z, z_var, false);
 }
 
-void MultiLagFilter::measure(const Eigen::Ref<const Eigen::MatrixXd>& z, const Eigen::Ref<const Eigen::MatrixXd>& z_var) {
+void MultiLagFilter::measure(const Eigen::Ref<const Eigen::MatrixXd>& z, const Eigen::Ref<const Eigen::MatrixXd>& z_var,
+                             bool score) {
   for (int a = 0; a < 3; ++a) {
     State& x = x_[a];
     Cov& P = P_[a];
     for (int c = 0; c < k_; ++c) {
       const double zc = z(c, a), r = z_var(c, a);
       if (!std::isfinite(zc) || !std::isfinite(r) || !(r > 0)) continue;
-      const double S = P(c + 1, c + 1) + r;
+      const double S = P(c + 1, c + 1) + r, innov = zc - x(c + 1);
+      if (score) nll_(a) += std::log(S) + innov * innov / S, ++n_innov_(a);
       const State K = P.col(c + 1) / S;
-      x += K * (zc - x(c + 1));
+      x += K * innov;
       P -= K * P.row(c + 1);
       P = 0.5 * (P + P.transpose()).eval();
     }
@@ -212,7 +226,7 @@ void MultiLagFilter::update(double t_s, const Eigen::Ref<const Eigen::MatrixXd>&
       x_[a] = A * x_[a];
       P_[a] = A * P_[a] * A.transpose() + Q;
     }
-    measure(z, z_var);
+    measure(z, z_var, true);
   }
   t_last_ = t_s;
   for (int a = 0; a < 3; ++a) f(a) = x_[a](0), f_var(a) = P_[a](0, 0);
@@ -247,7 +261,7 @@ void smooth_multi_lag(const std::vector<double>& t_s, const std::vector<Eigen::M
         kf.x_[a] = xp[i][size_t(a)];
         kf.P_[a] = Pp[i][size_t(a)];
       }
-      kf.measure(z[i], z_var[i]);
+      kf.measure(z[i], z_var[i], false);
     } else {
       kf.start(z[i], z_var[i]);
       kf.started_ = true;
@@ -268,6 +282,45 @@ void smooth_multi_lag(const std::vector<double>& t_s, const std::vector<Eigen::M
     }
     for (size_t a = 0; a < 3; ++a) F(Eigen::Index(i), Eigen::Index(a)) = xs[i][a](0), Fvar(Eigen::Index(i), Eigen::Index(a)) = Ps[i][a](0, 0);
   }
+}
+
+}  // namespace nf
+
+namespace nf {
+
+Eigen::Vector3d fit_multi_lag_noise(const std::vector<double>& t_s, const std::vector<Eigen::MatrixXd>& z,
+                                    const std::vector<Eigen::MatrixXd>& z_var, const MultiLagSettings& s) {
+  if (z.size() != t_s.size() || z_var.size() != t_s.size())
+    throw Error("fit_multi_lag_noise: times, estimates and variances differ in count");
+  auto run = [&](const Eigen::Vector3d& q, Eigen::Vector3d& nll, Eigen::Vector3i& n) {
+    MultiLagSettings ms = s;
+    ms.q_n2_per_s = q;
+    MultiLagFilter kf(ms);
+    Eigen::Vector3d f, v;
+    for (size_t i = 0; i < t_s.size(); ++i) kf.update(t_s[i], z[i], z_var[i], f, v);
+    nll = kf.nll(), n = kf.innovations();
+  };
+  Eigen::Vector3d best_nll = Eigen::Vector3d::Constant(INFINITY), best_lq = Eigen::Vector3d::Zero(), nll;
+  Eigen::Vector3i n = Eigen::Vector3i::Zero();
+  for (int i = 0; i <= 30; ++i) {
+    const double lq = -2.0 + i / 6.0;
+    run(Eigen::Vector3d::Constant(std::pow(10.0, lq)), nll, n);
+    for (int a = 0; a < 3; ++a)
+      if (nll(a) < best_nll(a)) best_nll(a) = nll(a), best_lq(a) = lq;
+  }
+  const Eigen::Vector3d coarse = best_lq;
+  for (int d = -4; d <= 4; ++d) {
+    Eigen::Vector3d lq = coarse.array() + d / 24.0;
+    Eigen::Vector3d q;
+    for (int a = 0; a < 3; ++a) q(a) = std::pow(10.0, lq(a));
+    run(q, nll, n);
+    for (int a = 0; a < 3; ++a)
+      if (nll(a) < best_nll(a)) best_nll(a) = nll(a), best_lq(a) = lq(a);
+  }
+  Eigen::Vector3d q = s.q_n2_per_s;
+  for (int a = 0; a < 3; ++a)
+    if (n(a) >= 8) q(a) = std::pow(10.0, best_lq(a));
+  return q;
 }
 
 }  // namespace nf

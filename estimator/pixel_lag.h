@@ -77,13 +77,17 @@ struct MultiLagSettings {
 class MultiLagFilter {
  public:
   explicit MultiLagFilter(const MultiLagSettings& s);  // throws nf::Error for K outside 1..4
-  void reset() { started_ = false; }
+  void reset() { started_ = false, nll_.setZero(), n_innov_.setZero(); }
   int clusters() const { return k_; }
   // z: K×3 cluster estimates at time t_s [s], z_var: K×3 their variances [N²] (a
   // non-finite or infinite entry: no measurement from that cluster on that axis). Writes
   // the force and its per-axis variance.
   void update(double t_s, const Eigen::Ref<const Eigen::MatrixXd>& z, const Eigen::Ref<const Eigen::MatrixXd>& z_var,
               Eigen::Vector3d& f, Eigen::Vector3d& f_var);
+  // −2 log-likelihood of the innovations since construction or reset() (a stream's first
+  // frame is not scored), per axis, and the number of terms.
+  const Eigen::Vector3d& nll() const { return nll_; }
+  const Eigen::Vector3i& innovations() const { return n_innov_; }
 
  private:
   using State = Eigen::Matrix<double, Eigen::Dynamic, 1, 0, kMaxLagClusters + 1, 1>;
@@ -94,9 +98,12 @@ class MultiLagFilter {
   // The transition over h for axis a: x₊ = A x + noise of covariance Q.
   void transition(double h, int axis, Cov& A, Cov& Q) const;
   void start(const Eigen::Ref<const Eigen::MatrixXd>& z, const Eigen::Ref<const Eigen::MatrixXd>& z_var);
-  void measure(const Eigen::Ref<const Eigen::MatrixXd>& z, const Eigen::Ref<const Eigen::MatrixXd>& z_var);
+  void measure(const Eigen::Ref<const Eigen::MatrixXd>& z, const Eigen::Ref<const Eigen::MatrixXd>& z_var,
+               bool score);
 
   MultiLagSettings s_;
+  Eigen::Vector3d nll_ = Eigen::Vector3d::Zero();
+  Eigen::Vector3i n_innov_ = Eigen::Vector3i::Zero();
   int k_;
   bool started_ = false;
   double t_last_ = 0;
@@ -110,5 +117,12 @@ class MultiLagFilter {
 void smooth_multi_lag(const std::vector<double>& t_s, const std::vector<Eigen::MatrixXd>& z,
                       const std::vector<Eigen::MatrixXd>& z_var, const MultiLagSettings& s, Eigen::MatrixXd& F,
                       Eigen::MatrixXd& Fvar);
+
+// The force random-walk intensity q per axis by maximum likelihood of the filter's
+// innovations on the estimates themselves (no measured force), as fit_lag_noise
+// (dynamics.h) does for one lag: log₁₀ q on [−2, 3] in steps of 1/6, then 9 steps of 1/24
+// around each axis's best. An axis with fewer than 8 innovations keeps s.q_n2_per_s.
+Eigen::Vector3d fit_multi_lag_noise(const std::vector<double>& t_s, const std::vector<Eigen::MatrixXd>& z,
+                                    const std::vector<Eigen::MatrixXd>& z_var, const MultiLagSettings& s);
 
 }  // namespace nf
