@@ -12,6 +12,8 @@ add_library(nf_estimator
   model_file.cpp
   poly_model.cpp
   fit.cpp
+  live_predictor.cpp
+  effective_delay.cpp
 )
 target_include_directories(nf_estimator PUBLIC ${NF_INCLUDE_ROOT})
 target_link_libraries(nf_estimator

@@ -104,13 +104,8 @@ FrameResult EstimatorThread::process(const camera::Frame& f) {
   auto m = model_.get();
   if (m != current_) {
     current_ = m;
-    registrar_.reset();
-    lag_.reset();
-    if (m && m->file.lag.tau_s > 0) lag_ = std::make_unique<AdaptiveLagCompensator>(m->file.lag);
-    if (m) {
-      registrar_ = std::make_unique<Registrar>(m->file.registration);
-      registered_.resize(m->file.model.pixels());
-    }
+    live_.reset();
+    if (m) live_ = std::make_unique<LivePredictor>(m->file, *m->predictor);
   }
   if (!current_) {
     r.failure = "no model loaded";
@@ -121,7 +116,9 @@ FrameResult EstimatorThread::process(const camera::Frame& f) {
   } else {
     r.model_id = current_->id;
     r.flags |= kFlagModel;
-    const Registration reg = registrar_->run(f.image, registered_);
+    // The causal path `nailforce validate --live` replays (estimator/live_predictor.h).
+    const LiveResult lr = live_->process(f.mid_exposure_t_ns, f.image, cfg.lag_compensation);
+    const Registration& reg = lr.registration;
     if (!reg.ok) {
       r.failure = reg.failure;
       unregistered_.fetch_add(1);
@@ -129,7 +126,7 @@ FrameResult EstimatorThread::process(const camera::Frame& f) {
       r.has_roi = true;
       for (int i = 0; i < 4; ++i) r.roi_corners[2 * i] = reg.crop_corners[i].x, r.roi_corners[2 * i + 1] = reg.crop_corners[i].y;
       r.roi_cx = reg.centroid_x, r.roi_cy = reg.centroid_y, r.roi_axis_deg = reg.axis_deg, r.roi_width_px = reg.width_px;
-      const Prediction p = current_->predictor->predict(registered_);
+      const Prediction& p = lr.raw;
       r.flags |= kFlagRegistered;
       if (!p.usable) {
         // Range gating (linear_model.h): too few pixels inside the calibrated intensity
@@ -138,18 +135,11 @@ FrameResult EstimatorThread::process(const camera::Frame& f) {
                     " pixels gated out, too few usable (model min_usable_fraction " +
                     std::to_string(current_->file.model.min_usable_fraction) + ")";
       } else {
-        r.force = p.f;
-        r.cov = p.cov;
+        r.force = lr.force;
+        r.cov = lr.cov;
         r.quality = p.quality;
-        if (lag_ && cfg.lag_compensation) {
-          // On the model's own variance, as offline (pipeline.cpp predict_all).
-          const Eigen::Vector3d s2 = current_->file.model.cov_scale.cwiseAbs2();
-          Force3 fc;
-          Eigen::Vector3d fv;
-          lag_->update(double(f.mid_exposure_t_ns) * 1e-9, p.f, p.cov.diagonal().cwiseQuotient(s2), fc, fv);
+        if (lr.lag_compensated) {
           r.force_raw = p.f;
-          r.force = fc;
-          r.cov = fv.cwiseProduct(current_->file.lag_cov_scale.cwiseAbs2()).asDiagonal();
           r.lag_compensated = true;
         }
         r.flags |= kFlagUsable;

@@ -2,8 +2,10 @@
 // The estimator thread: pops frames from the FrameQueue, pairs each with the mean force
 // over its exposure window from the force ring (estimator/pairing.h), registers and
 // predicts with the loaded model, and hands the FrameResult to its sink (publish to
-// clients, offer to the recorder). Not real-time; it never blocks the control thread or
-// the camera (both hand off through drop-counting queues).
+// clients, offer to the recorder). Registration, prediction and lag compensation are
+// estimator/live_predictor.h's, the causal path `nailforce validate --live` replays.
+// Not real-time; it never blocks the control thread or the camera (both hand off through
+// drop-counting queues).
 #include <atomic>
 #include <cstdint>
 #include <functional>
@@ -23,8 +25,7 @@
 #include "daemon/runtime/spsc_ring.h"
 #include "drivers/camera/frame.h"
 #include "common/clock.h"
-#include "estimator/dynamics.h"
-#include "estimator/registration.h"
+#include "estimator/live_predictor.h"
 #include "estimator/direction/classifier.h"
 
 namespace nf::rt {
@@ -86,9 +87,7 @@ class EstimatorThread {
   std::atomic<bool> stop_{false};
   std::vector<ForceSample> history_;  // sorted by t_ns, the last ~2 s
   std::shared_ptr<const LoadedModel> current_;
-  std::unique_ptr<Registrar> registrar_;
-  std::unique_ptr<AdaptiveLagCompensator> lag_;  // the current model's, when it has a lag
-  Eigen::VectorXd registered_;
+  std::unique_ptr<LivePredictor> live_;  // the current model's causal path
   uint64_t seq_ = 0;
   std::atomic<uint64_t> frames_{0}, predicted_{0}, uncovered_{0}, unregistered_{0};
   std::atomic<int64_t> last_frame_t_ns_{0};
