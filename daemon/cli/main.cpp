@@ -145,6 +145,42 @@ int cmd_import(const std::string& in, const std::string& out_path, bool allow_un
   return 0;
 }
 
+// "effective delay (...): fx 182 ms, ..." or why there is none.
+std::string delay_line(const offline::Validation& v) {
+  if (!v.stream) return "effective delay: none (not a stream: frames more than 0.2 s apart, e.g. hold ends)\n";
+  std::string s = "effective delay (prediction behind the force, cross-correlation peak vs " +
+                  std::string(v.delay_reference == "force_history" ? "the 500 Hz force" : "the frames' force") + "):";
+  static const char* axis[3] = {"fx", "fy", "fz"};
+  for (size_t a = 0; a < 3; ++a) {
+    char b[64];
+    if (std::isfinite(v.delay_ms[a])) {
+      std::snprintf(b, sizeof b, " %s %.0f ms (r %.2f)", axis[a], v.delay_ms[a], v.delay_corr[a]);
+    }
+    else {
+      std::snprintf(b, sizeof b, " %s none (no peak in -500..1000 ms)", axis[a]);
+    }
+    s += b;
+    if (a < 2) s += ",";
+  }
+  return s + "\n";
+}
+
+// The scored frames' predictions, to 9 significant digits (docs/cli.md "validate").
+void write_validation_predictions(const offline::Validation& v, const std::string& path) {
+  std::string csv =
+      "frame,t_ns,fx,fy,fz,sd_fx,sd_fy,sd_fz,raw_fx,raw_fy,raw_fz,measured_fx,measured_fy,measured_fz,quality\n";
+  char line[512];
+  for (Eigen::Index i = 0; i < Eigen::Index(v.n); ++i) {
+    std::snprintf(line, sizeof line, "%zu,%lld,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.6g\n",
+                  v.frame[size_t(i)], static_cast<long long>(v.t_ns[size_t(i)]), v.predicted(i, 0), v.predicted(i, 1),
+                  v.predicted(i, 2), v.sigma(i, 0), v.sigma(i, 1), v.sigma(i, 2), v.predicted_raw(i, 0),
+                  v.predicted_raw(i, 1), v.predicted_raw(i, 2), v.measured(i, 0), v.measured(i, 1), v.measured(i, 2),
+                  v.quality(i));
+    csv += line;
+  }
+  out::write_text_atomically(path, csv);
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -198,6 +234,13 @@ int main(int argc, char** argv) {
   val->add_flag("--json", json, "Print one JSON object (rms_fx, rms_fy, rms_fz [N], n, ...) on stdout");
   val->add_option("--max-rms-shear", max_shear, "Exit 3 if fx or fy RMS exceeds this [N]");
   val->add_option("--max-rms-normal", max_normal, "Exit 3 if fz RMS exceeds this [N]");
+  bool val_live = false;
+  std::string val_predictions;
+  val->add_flag("--live", val_live,
+                "Also run the daemon's causal per-frame path over the frames in order and report it beside "
+                "the offline figures (JSON: the object \"live\")");
+  val->add_option("--predictions", val_predictions,
+                  "Write the scored frames' predictions as CSV (the live ones with --live)");
   add_common(val, c, true);
 
   // predict
@@ -275,10 +318,17 @@ int main(int argc, char** argv) {
       const std::vector<int> study_sizes =
           rep_sizes.empty() ? offline::default_study_sizes() : offline::parse_study_sizes(rep_sizes);
       if (*rep) offline::check_report_dir(rep_out);  // before the long work, not after it
+      const bool live = *val && val_live;
+      if (*val && !val_predictions.empty()) out::check_output_file(val_predictions, {mp, sp});
       const ModelFile mf = read_model(mp);
       session::Session s = open_verbose(sp, c.quiet);
-      FrameSet fs = register_verbose(s, mf.registration, c);
-      const offline::Validation v = offline::validate(mf, fs);
+      // The live path sees every registered frame, with a measured force or not, as the
+      // daemon would; the offline figures are of the covered ones, as without --live.
+      const FrameSet fs_all = register_verbose(s, mf.registration, c, live);
+      const FrameSet fs = live ? offline::covered_only(fs_all) : fs_all;
+      const offline::Validation v = offline::validate(mf, fs, &s.forces);
+      std::optional<offline::Validation> lv;
+      if (live) lv = offline::validate_live(mf, fs_all, &s.forces);
       if (*rep) {
         std::optional<offline::ResolutionStudy> study;
         if (!rep_study.empty()) {
@@ -297,10 +347,24 @@ int main(int argc, char** argv) {
         std::printf("wrote %s/index.html\n", rep_out.c_str());
         return 0;
       }
+      if (!val_predictions.empty()) write_validation_predictions(lv ? *lv : v, val_predictions);
       if (json) {
-        std::printf("%s\n", v.to_json().dump().c_str());
+        nlohmann::json j = v.to_json();
+        if (lv) j["live"] = lv->to_json();
+        std::printf("%s\n", j.dump().c_str());
       } else {
-        std::printf("%s", offline::rms_table(v, "Validation of " + mp + " on " + sp).c_str());
+        std::printf("%s", offline::rms_table(v, "Validation of " + mp + " on " + sp + " (offline)").c_str());
+        std::printf("%s", delay_line(v).c_str());
+        if (lv) {
+          std::printf("\n%s", offline::rms_table(*lv, "Live: the daemon's causal path over the same frames").c_str());
+          std::printf("%s", delay_line(*lv).c_str());
+          std::printf("live / offline RMS: fx %.2f, fy %.2f, fz %.2f\n", lv->rms[0] / v.rms[0], lv->rms[1] / v.rms[1],
+                      lv->rms[2] / v.rms[2]);
+        }
+        if (!val_predictions.empty()) {
+          std::printf("wrote %s: %zu %s predictions\n", val_predictions.c_str(), (lv ? *lv : v).n,
+                      lv ? "live" : "offline");
+        }
       }
       bool over = false;
       if (max_shear && (v.rms[0] > *max_shear || v.rms[1] > *max_shear)) over = true;

@@ -9,6 +9,8 @@
 #include <thread>
 
 #include "estimator/dynamics.h"
+#include "estimator/effective_delay.h"
+#include "estimator/live_predictor.h"
 #include "common/error.h"
 #include "estimator/model_selection.h"
 
@@ -112,38 +114,31 @@ std::vector<double> seconds(const std::vector<int64_t>& t_ns, int64_t t0) {
 
 }  // namespace
 
-Validation validate(const ModelFile& model, const FrameSet& fs) {
+namespace {
+
+void check_resolution(const ModelFile& model, const FrameSet& fs, const char* what) {
   if (fs.rows != model.model.rows || fs.cols != model.model.cols) {
-    throw Error("validate: frames registered at " + std::to_string(fs.rows) + "x" + std::to_string(fs.cols) +
-                " but the model is " + std::to_string(model.model.rows) + "x" + std::to_string(model.model.cols));
+    throw Error(std::string(what) + ": frames registered at " + std::to_string(fs.rows) + "x" +
+                std::to_string(fs.cols) + " but the model is " + std::to_string(model.model.rows) + "x" +
+                std::to_string(model.model.cols));
   }
-  Validation v;
-  v.n_total = fs.n_total, v.n_unregistered = fs.n_unregistered, v.n_uncovered = fs.n_uncovered;
-  for (int a = 0; a < 3; ++a) v.cov_scale[size_t(a)] = model.model.cov_scale(a);
-  if (fs.P.rows() == 0) throw Error("validate: no usable frames (" + describe(fs) + ")");
-  if (std::find(fs.covered.begin(), fs.covered.end(), 0) != fs.covered.end()) {
-    throw Error("validate: frames without a measured force cannot be scored (register with "
-                "keep_uncovered = false)");
-  }
-  Eigen::MatrixXd all_pred, all_var, all_raw;
-  Eigen::VectorXd all_q;
-  std::vector<Eigen::Matrix3d> all_cov;
-  std::vector<int> gated;
-  v.lag_compensated = predict_all(model, fs, all_pred, all_var, &all_raw, &all_q, &all_cov, &gated);
-  // Flagged frames (too few pixels inside their range) are counted, not scored.
-  std::vector<Eigen::Index> rows;
-  for (Eigen::Index i = 0; i < fs.P.rows(); ++i) {
-    if (all_pred.row(i).allFinite()) rows.push_back(i);
-  }
-  v.n_flagged = size_t(fs.P.rows()) - rows.size();
+  if (fs.P.rows() == 0) throw Error(std::string(what) + ": no usable frames (" + describe(fs) + ")");
+}
+
+// Everything a Validation reports, from the per-frame predictions of fs's frames (one
+// row each); rows: the frames scored (covered by force and predicted).
+void score(Validation& v, const FrameSet& fs, const std::vector<Eigen::Index>& rows, const Eigen::MatrixXd& pred,
+           const Eigen::MatrixXd& var, const Eigen::MatrixXd& raw, const Eigen::VectorXd& quality,
+           const std::vector<Eigen::Matrix3d>& all_cov, const std::vector<int>& gated,
+           const std::vector<ForceSample>* history) {
   const Eigen::Index k = Eigen::Index(rows.size());
   v.n = size_t(k);
   if (k == 0) throw Error("validate: the model flagged every frame (too few pixels inside their response range)");
   v.measured = fs.F(rows, Eigen::all);
-  v.predicted = all_pred(rows, Eigen::all);
-  v.predicted_raw = all_raw(rows, Eigen::all);
-  v.sigma = all_var(rows, Eigen::all).cwiseSqrt();
-  v.quality = all_q(rows);
+  v.predicted = pred(rows, Eigen::all);
+  v.predicted_raw = raw(rows, Eigen::all);
+  v.sigma = var(rows, Eigen::all).cwiseSqrt();
+  v.quality = quality(rows);
   std::vector<Eigen::Matrix3d> cov;
   for (Eigen::Index i : rows) {
     v.frame.push_back(fs.frame[size_t(i)]);
@@ -154,7 +149,9 @@ Validation validate(const ModelFile& model, const FrameSet& fs) {
   v.mean_gated /= double(k);
   const Eigen::MatrixXd err = v.predicted - v.measured;
   const Eigen::MatrixXd err_raw = v.predicted_raw - v.measured;
-  if (is_stream(seconds(v.t_ns, v.t_ns.front()), kCameraStreamGap_s)) {
+  const std::vector<double> t = seconds(v.t_ns, v.t_ns.front());
+  v.stream = is_stream(t, kCameraStreamGap_s);
+  if (v.stream) {
     std::vector<Eigen::Index> ramp;
     for (Eigen::Index i = 1; i < k; ++i) {
       const double gap = double(v.t_ns[size_t(i)] - v.t_ns[size_t(i - 1)]) * 1e-9;
@@ -166,6 +163,26 @@ Validation validate(const ModelFile& model, const FrameSet& fs) {
       for (Eigen::Index i : ramp) se += err(i, a) * err(i, a), se_raw += err_raw(i, a) * err_raw(i, a);
       v.rms_ramp[size_t(a)] = std::sqrt(se / double(ramp.size()));
       v.rms_ramp_raw[size_t(a)] = std::sqrt(se_raw / double(ramp.size()));
+    }
+    // Effective delay against the 500 Hz force history when there is one, else against
+    // the frames' own paired force.
+    std::vector<DelayEstimate> d;
+    if (history && history->size() >= 2) {
+      std::vector<double> tr;
+      Eigen::MatrixXd Fr(Eigen::Index(history->size()), 3);
+      tr.reserve(history->size());
+      for (size_t j = 0; j < history->size(); ++j) {
+        tr.push_back(double((*history)[j].t_ns - v.t_ns.front()) * 1e-9);
+        Fr.row(Eigen::Index(j)) = (*history)[j].force().transpose();
+      }
+      d = effective_delay(t, v.predicted, tr, Fr);
+      v.delay_reference = "force_history";
+    } else {
+      d = effective_delay(t, v.predicted, t, v.measured);
+      v.delay_reference = "frames";
+    }
+    for (int a = 0; a < 3; ++a) {
+      if (d[size_t(a)].ok) v.delay_ms[size_t(a)] = 1e3 * d[size_t(a)].delay_s, v.delay_corr[size_t(a)] = d[size_t(a)].corr;
     }
   }
   const Coverage c = coverage(err, cov);
@@ -182,8 +199,98 @@ Validation validate(const ModelFile& model, const FrameSet& fs) {
   std::vector<double> q(v.quality.data(), v.quality.data() + k);
   std::nth_element(q.begin(), q.begin() + k / 2, q.end());
   v.median_quality = q[size_t(k / 2)];
+}
+
+}  // namespace
+
+Validation validate(const ModelFile& model, const FrameSet& fs, const std::vector<ForceSample>* history) {
+  check_resolution(model, fs, "validate");
+  Validation v;
+  v.n_total = fs.n_total, v.n_unregistered = fs.n_unregistered, v.n_uncovered = fs.n_uncovered;
+  for (int a = 0; a < 3; ++a) v.cov_scale[size_t(a)] = model.model.cov_scale(a);
+  if (std::find(fs.covered.begin(), fs.covered.end(), 0) != fs.covered.end()) {
+    throw Error("validate: frames without a measured force cannot be scored (register with "
+                "keep_uncovered = false)");
+  }
+  Eigen::MatrixXd all_pred, all_var, all_raw;
+  Eigen::VectorXd all_q;
+  std::vector<Eigen::Matrix3d> all_cov;
+  std::vector<int> gated;
+  v.lag_compensated = predict_all(model, fs, all_pred, all_var, &all_raw, &all_q, &all_cov, &gated);
+  // Flagged frames (too few pixels inside their range) are counted, not scored.
+  std::vector<Eigen::Index> rows;
+  for (Eigen::Index i = 0; i < fs.P.rows(); ++i) {
+    if (all_pred.row(i).allFinite()) rows.push_back(i);
+  }
+  v.n_flagged = size_t(fs.P.rows()) - rows.size();
+  score(v, fs, rows, all_pred, all_var, all_raw, all_q, all_cov, gated, history);
   return v;
 }
+
+Validation validate_live(const ModelFile& model, const FrameSet& fs, const std::vector<ForceSample>* history) {
+  check_resolution(model, fs, "validate --live");
+  for (size_t i = 1; i < fs.t_ns.size(); ++i) {
+    if (fs.t_ns[i] <= fs.t_ns[i - 1]) {
+      throw Error("validate --live: frame " + std::to_string(fs.frame[i]) + " (t_ns " + std::to_string(fs.t_ns[i]) +
+                  ") is not after frame " + std::to_string(fs.frame[i - 1]) + " (t_ns " +
+                  std::to_string(fs.t_ns[i - 1]) + "): the live path needs frames in time order");
+    }
+  }
+  Validation v;
+  v.path = "live";
+  v.n_total = fs.n_total, v.n_unregistered = fs.n_unregistered, v.n_uncovered = fs.n_uncovered;
+  for (int a = 0; a < 3; ++a) v.cov_scale[size_t(a)] = model.model.cov_scale(a);
+  const Eigen::Index k = fs.P.rows();
+  const Predictor predictor(model.model);
+  LivePredictor live(model, predictor);
+  Eigen::MatrixXd pred(k, 3), var(k, 3), raw(k, 3);
+  Eigen::VectorXd q(k);
+  std::vector<Eigen::Matrix3d> cov(static_cast<size_t>(k));
+  std::vector<int> gated(static_cast<size_t>(k), 0);
+  std::vector<Eigen::Index> rows;
+  size_t flagged = 0;
+  for (Eigen::Index i = 0; i < k; ++i) {
+    // Every registered frame goes through the filter in order, covered by force or not,
+    // as in the daemon; only covered ones are scored.
+    const LiveResult r = live.process_registered(fs.t_ns[size_t(i)], fs.P.row(i).transpose());
+    pred.row(i) = r.force.transpose();
+    var.row(i) = r.cov.diagonal().transpose();
+    raw.row(i) = r.raw.f.transpose();
+    q(i) = r.raw.quality;
+    cov[size_t(i)] = r.cov;
+    gated[size_t(i)] = r.raw.gated;
+    v.lag_compensated = v.lag_compensated || r.lag_compensated;
+    if (!fs.covered[size_t(i)]) continue;
+    if (r.predicted()) rows.push_back(i);
+    else ++flagged;
+  }
+  v.n_flagged = flagged;
+  score(v, fs, rows, pred, var, raw, q, cov, gated, history);
+  return v;
+}
+
+FrameSet covered_only(const FrameSet& fs) {
+  std::vector<Eigen::Index> keep;
+  for (size_t i = 0; i < fs.covered.size(); ++i) {
+    if (fs.covered[i]) keep.push_back(Eigen::Index(i));
+  }
+  FrameSet out;
+  out.rows = fs.rows, out.cols = fs.cols;
+  out.n_total = fs.n_total, out.n_unregistered = fs.n_unregistered, out.n_uncovered = fs.n_uncovered;
+  out.problems = fs.problems;
+  out.P = fs.P(keep, Eigen::all);
+  out.F = fs.F(keep, Eigen::all);
+  for (Eigen::Index i : keep) {
+    out.frame.push_back(fs.frame[size_t(i)]);
+    out.t_ns.push_back(fs.t_ns[size_t(i)]);
+    out.covered.push_back(1);
+  }
+  return out;
+}
+
+namespace {
+nlohmann::json delay_json(double ms) { return std::isfinite(ms) ? nlohmann::json(ms) : nlohmann::json(nullptr); }
+}  // namespace
 
 nlohmann::json Validation::to_json() const {
   return {
@@ -207,6 +314,11 @@ nlohmann::json Validation::to_json() const {
       {"mean_gated", mean_gated},
       {"cov_scale", {cov_scale[0], cov_scale[1], cov_scale[2]}},
       {"median_quality", median_quality},
+      {"stream", stream},
+      {"delay_ms_fx", delay_json(delay_ms[0])}, {"delay_ms_fy", delay_json(delay_ms[1])},
+      {"delay_ms_fz", delay_json(delay_ms[2])},
+      {"delay_corr", {delay_json(delay_corr[0]), delay_json(delay_corr[1]), delay_json(delay_corr[2])}},
+      {"delay_reference", stream ? nlohmann::json(delay_reference) : nlohmann::json(nullptr)},
       {"units", "N"},
   };
 }

@@ -5,6 +5,7 @@
 // Fitting and prediction are the estimator's (estimator/fit.h).
 #include <array>
 #include <cstdint>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -47,6 +48,23 @@ struct Validation {
   // stream), compensated and raw; n_ramp = 0 when the session is not a stream.
   size_t n_ramp = 0;
   std::array<double, 3> rms_ramp{}, rms_ramp_raw{};
+  // Effective delay (001 Fig. 10, estimator/effective_delay.h) of `predicted` per axis
+  // [ms]: the lag maximising its cross-correlation with the measured force, > 0 when the
+  // prediction lags. Only for streams (frames <= 0.2 s apart: a hold-end sequence has no
+  // continuous force to correlate); NaN (JSON null) otherwise or with no peak in
+  // −500..1000 ms. delay_reference: "force_history" (the 500 Hz samples) or "frames"
+  // (the frames' paired force, when validate got no history).
+  bool stream = false;
+  std::array<double, 3> delay_ms{std::numeric_limits<double>::quiet_NaN(),
+                                 std::numeric_limits<double>::quiet_NaN(),
+                                 std::numeric_limits<double>::quiet_NaN()};
+  std::string delay_reference;
+  // The correlation at each delay's peak (NaN where there is none): a prediction that
+  // hardly follows the force (r ≪ 1) has a delay that means little.
+  std::array<double, 3> delay_corr{std::numeric_limits<double>::quiet_NaN(),
+                                   std::numeric_limits<double>::quiet_NaN(),
+                                   std::numeric_limits<double>::quiet_NaN()};
+  std::string path = "offline";  // "offline" (predict_all) or "live" (validate_live)
   Eigen::MatrixXd predicted_raw;        // n×3 [N]
   Eigen::MatrixXd measured, predicted;  // n×3 [N]
   Eigen::MatrixXd sigma;                // n×3 predicted standard deviation per axis [N]
@@ -57,7 +75,20 @@ struct Validation {
   nlohmann::json to_json() const;  // rms_fx, rms_fy, rms_fz, n, ...
 };
 
-Validation validate(const ModelFile& model, const FrameSet& fs);
+// Offline: predict_all (the smoother for a lag model on a stream). history: the
+// session's force samples, for the effective delay (null: the frames' paired force).
+Validation validate(const ModelFile& model, const FrameSet& fs,
+                    const std::vector<ForceSample>* history = nullptr);
+
+// Live: the daemon's causal path (estimator/live_predictor.h) over fs's frames in time
+// order, as nailforced would see them replayed: every frame fs holds passes through the
+// filter, those without a measured force (covered = 0: register with keep_uncovered) too;
+// the covered, predicted ones are scored like validate's.
+Validation validate_live(const ModelFile& model, const FrameSet& fs,
+                         const std::vector<ForceSample>* history = nullptr);
+
+// fs without its frames that have no measured force (what validate scores).
+FrameSet covered_only(const FrameSet& fs);
 
 
 }  // namespace nf::offline

@@ -58,7 +58,7 @@ set_tests_properties(nailforced_unit_verify PROPERTIES SKIP_RETURN_CODE 77 TIMEO
 
 # The runtime's hand-offs and pipeline logic, on a ManualClock where time matters.
 nf_add_gtest(test_daemon_runtime
-  SOURCES test_handoffs.cpp test_pipeline.cpp test_recorder.cpp test_output_files.cpp
+  SOURCES test_handoffs.cpp test_pipeline.cpp test_recorder.cpp test_output_files.cpp test_live_path.cpp
   LIBS nf_runtime nf_phantom)
 
 # A whole calibration run in-process on a ManualClock: Calibrator, HapticPath on the sim

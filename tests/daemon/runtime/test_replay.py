@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Issue 15 item 10: a recorded session replayed through nailforced (camera.backend and
+"""Issue 15 item 10 (and issue 17 item 3 for a lag model): a recorded session replayed through nailforced (camera.backend and
 force.backend "replay" on one import directory) reproduces the session's own pairing and
 `nailforce predict`'s forces, frame by frame. Real programs, real files, a real socket.
 
@@ -141,22 +141,9 @@ session_dir = "{self.d}/sessions"
             dm.stop()
         self.fail("could not subscribe before the first replayed frame")
 
-    def test_replay_reproduces_the_session_pairing_and_predictions(self):
-        session = os.path.join(self.d, "session")
-        model = os.path.join(self.d, "model.h5")
-        pred_csv = os.path.join(self.d, "pred.csv")
-        self.run_ok(PHANTOM, "-q", "-o", session, "--seed", "3", "--trajectory", "random", "--points", "8",
-                    "--fz-max", "6", "--fs-max", "2", "--frames", "all", "--size", "160x120")
-        self.run_ok(NAILFORCE, "fit", "-q", session, "-o", model)
-        self.run_ok(NAILFORCE, "predict", "-q", model, session, "-o", pred_csv)
-        with open(os.path.join(session, "meta.json")) as f:
-            exposure_us = json.load(f)["camera"]["exposure_us"]
-        frame_t, pairing = session_pairing(session)
-        offline = {int(r["frame"]): r for r in read_csv(pred_csv)}
-        n = len(frame_t)
-        self.assertGreater(n, 100)
-        self.assertEqual(len(offline), n, "the phantom session should register everywhere")
-
+    def replay(self, session, model, n):
+        """Replays the session through nailforced with the model; returns the published
+        predictions by frame_id and the final status."""
         dm, c = self.subscribe_before_first_frame(lambda delay: self.config(session, model, delay))
         live = {}
         deadline = time.time() + 60
@@ -172,6 +159,61 @@ session_dir = "{self.d}/sessions"
         st = c.request(cmd="status")["status"]
         c.close()
         self.assertEqual(dm.stop(), 0, dm.logtext())
+        return live, st
+
+    def phantom_session(self):
+        session = os.path.join(self.d, "session")
+        self.run_ok(PHANTOM, "-q", "-o", session, "--seed", "3", "--trajectory", "random", "--points", "8",
+                    "--fz-max", "6", "--fs-max", "2", "--frames", "all", "--size", "160x120")
+        return session
+
+    def test_replay_of_a_lag_model_reproduces_validate_live_frame_for_frame(self):
+        """Issue 17 item 3: with a lag model the daemon's force is the causal filter's, each
+        frame depending on all before it; `nailforce validate --live --predictions` must
+        give the same numbers for every frame, up to the first frame the daemon dropped
+        under load (a dropped frame never reaches the filter, so later states differ)."""
+        session = self.phantom_session()
+        model = os.path.join(self.d, "lag.h5")
+        pred_csv = os.path.join(self.d, "live.csv")
+        self.run_ok(NAILFORCE, "fit", "-q", session, "-o", model, "--method", "lag")
+        self.run_ok(NAILFORCE, "validate", "-q", "--live", model, session, "--predictions", pred_csv)
+        offline = {int(r["frame"]): r for r in read_csv(pred_csv)}
+        n = len(read_csv(os.path.join(session, "frames.csv")))
+        self.assertEqual(len(offline), n, "every frame of the phantom session is covered and predicted")
+        live, st = self.replay(session, model, n)
+        prefix = 0
+        while prefix in live:
+            prefix += 1
+        print(f"\nlag model: {len(live)} of {n} frames came through, the first {prefix} without a gap "
+              f"(camera pool drops {st['camera']['pool_drops']}, queue drops {st['camera']['queue_drops']})",
+              file=sys.stderr)
+        self.assertGreaterEqual(prefix, 0.5 * n, "too many frames lost before the comparison could run")
+        moved = 0.0
+        for i in range(prefix):
+            m, off = live[i], offline[i]
+            self.assertTrue(m["lag_compensated"], i)
+            for k, a in enumerate("xyz"):
+                self.assertAlmostEqual(m["force"][k], float(off["f" + a]), delta=1e-6, msg=(i, k, m["force"]))
+                self.assertAlmostEqual(m["force_raw"][k], float(off["raw_f" + a]), delta=1e-6, msg=(i, k))
+                self.assertAlmostEqual(m["cov"][4 * k] ** 0.5, float(off["sd_f" + a]), delta=1e-6, msg=(i, k))
+                moved = max(moved, abs(m["force"][k] - m["force_raw"][k]))
+        self.assertGreater(moved, 0.01, "the lag filter did not act: the comparison would not test it")
+
+    def test_replay_reproduces_the_session_pairing_and_predictions(self):
+        session = self.phantom_session()
+        model = os.path.join(self.d, "model.h5")
+        pred_csv = os.path.join(self.d, "pred.csv")
+        self.run_ok(NAILFORCE, "fit", "-q", session, "-o", model)
+        self.run_ok(NAILFORCE, "predict", "-q", model, session, "-o", pred_csv)
+        with open(os.path.join(session, "meta.json")) as f:
+            exposure_us = json.load(f)["camera"]["exposure_us"]
+        frame_t, pairing = session_pairing(session)
+        offline = {int(r["frame"]): r for r in read_csv(pred_csv)}
+        n = len(frame_t)
+        self.assertGreater(n, 100)
+        self.assertEqual(len(offline), n, "the phantom session should register everywhere")
+
+        live, st = self.replay(session, model, n)
 
         drops = (st["camera"]["pool_drops"], st["camera"]["queue_drops"], st["clients"]["dropped_messages"])
         print(f"\n{len(live)} of {n} frames came through (camera pool drops {drops[0]}, estimator queue drops "
