@@ -32,6 +32,34 @@ rc=$?
 set -e
 test "$rc" -eq 3
 
+# validate --live (issue 17): without a lag model the live path is the offline one, and a
+# hold-end session has no effective delay; a lag model on a 30 fps stream has a delay per
+# axis, offline and live, and its live (causal) figures differ from the smoother's.
+"$nf" validate -q --live "$tmp/model.h5" "$tmp/valid" --json > "$tmp/vl.json"
+"$phantom" -q -o "$tmp/stream" --subject 7 --seed 7003 --trajectory random --points 12 --frames all
+"$nf" fit -q "$tmp/calib.h5" -o "$tmp/lag.h5" --method lag > /dev/null
+"$nf" validate -q --live "$tmp/lag.h5" "$tmp/stream" --json --predictions "$tmp/live.csv" > "$tmp/sl.json"
+python3 - "$tmp/vl.json" "$tmp/sl.json" "$tmp/live.csv" <<'PY'
+import csv, json, sys
+h, s = json.load(open(sys.argv[1])), json.load(open(sys.argv[2]))
+rows = list(csv.DictReader(open(sys.argv[3])))
+for k in ("rms_fx", "rms_fy", "rms_fz", "within_1sigma", "n"):
+    assert h["live"][k] == h[k], (k, h)
+for v in (h, h["live"]):
+    assert v["stream"] is False and v["delay_reference"] is None, v
+    assert [v["delay_ms_f" + a] for a in "xyz"] == [None] * 3, v
+assert s["lag_compensated"] and s["live"]["lag_compensated"], s
+for v in (s, s["live"]):
+    assert v["stream"] is True and v["delay_reference"] == "force_history", v
+    assert all(-500 < v["delay_ms_f" + a] < 1000 for a in "xyz"), v
+    assert len(v["within_1sigma"]) == 3, v
+assert any(abs(s["live"]["rms_f" + a] - s["rms_f" + a]) > 1e-3 for a in "xyz"), s
+assert len(rows) == s["live"]["n"], (len(rows), s["live"]["n"])
+print("stream, lag model: offline rms %.3f/%.3f/%.3f delay %.0f/%.0f/%.0f ms; live rms %.3f/%.3f/%.3f delay %.0f/%.0f/%.0f ms"
+      % tuple([s[k] for k in ("rms_fx", "rms_fy", "rms_fz", "delay_ms_fx", "delay_ms_fy", "delay_ms_fz")] +
+              [s["live"][k] for k in ("rms_fx", "rms_fy", "rms_fz", "delay_ms_fx", "delay_ms_fy", "delay_ms_fz")]))
+PY
+
 # The literal 002 method, for the record (docs/accuracy.md explains the difference).
 "$nf" fit -q "$tmp/calib.h5" -o "$tmp/model002.h5" --method 002
 "$nf" validate -q "$tmp/model002.h5" "$tmp/valid"

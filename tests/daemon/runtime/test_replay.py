@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
-"""Issue 15 item 10 (and issue 17 item 3 for a lag model): a recorded session replayed through nailforced (camera.backend and
+"""Issue 15 item 10: a recorded session replayed through nailforced (camera.backend and
 force.backend "replay" on one import directory) reproduces the session's own pairing and
 `nailforce predict`'s forces, frame by frame. Real programs, real files, a real socket.
+Issue 17 item 3: with a lag model, it reproduces `nailforce validate --live`'s causal
+forces frame by frame (test_replay_of_a_lag_model_...).
 
     test_replay.py NAILFORCED NAILFORCE PHANTOM SOURCE_DIR [unittest args]
 
