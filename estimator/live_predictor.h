@@ -3,7 +3,9 @@
 // camera frame and `nailforce validate --live` replays over a session's frames in order:
 //
 //   register (the model's RegistrationSettings) → predict (Predictor) → for a lag model
-//   (001 §VIII), compensate the lag causally (AdaptiveLagCompensator, estimator/dynamics.h)
+//   (001 §VIII), compensate the lag causally (AdaptiveLagCompensator, estimator/dynamics.h);
+//   for a `dyn` model, the lag clusters' estimates through the multi-lag state estimator
+//   (AdaptiveMultiLagFilter, estimator/pixel_lag.h) instead
 //
 // Frames must come in time order. A frame that does not register, or that the model
 // flags (too few pixels inside their range), leaves the lag filter untouched, as in the
@@ -17,6 +19,7 @@
 #include <opencv2/core.hpp>
 
 #include "estimator/dynamics.h"
+#include "estimator/lag_clusters.h"
 #include "estimator/linear_model.h"
 #include "estimator/model_file.h"
 #include "estimator/registration.h"
@@ -50,7 +53,7 @@ class LivePredictor {
   LiveResult process_registered(int64_t t_ns, const Eigen::Ref<const Eigen::VectorXd>& x,
                                 bool lag_compensation = true);
 
-  bool has_lag() const { return lag_ != nullptr; }
+  bool has_lag() const { return lag_ != nullptr || multi_ != nullptr; }
   const ModelFile& model() const { return m_; }
 
  private:
@@ -61,6 +64,10 @@ class LivePredictor {
   Registrar registrar_;
   Eigen::VectorXd registered_;
   std::unique_ptr<AdaptiveLagCompensator> lag_;
+  // dyn models: the clusters' predictors and the multi-lag filter (then lag_ is null).
+  std::unique_ptr<LagClusterPredictor> clusters_;
+  std::unique_ptr<AdaptiveMultiLagFilter> multi_;
+  Eigen::MatrixXd z_, zv_;
 };
 
 }  // namespace nf

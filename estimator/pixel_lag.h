@@ -78,6 +78,9 @@ class MultiLagFilter {
  public:
   explicit MultiLagFilter(const MultiLagSettings& s);  // throws nf::Error for K outside 1..4
   void reset() { started_ = false, nll_.setZero(), n_innov_.setZero(); }
+  // A new random-walk intensity from here on (the state is kept).
+  void set_intensity(const Eigen::Vector3d& q_n2_per_s) { s_.q_n2_per_s = q_n2_per_s; }
+  const MultiLagSettings& settings() const { return s_; }
   int clusters() const { return k_; }
   // z: K×3 cluster estimates at time t_s [s], z_var: K×3 their variances [N²] (a
   // non-finite or infinite entry: no measurement from that cluster on that axis). Writes
@@ -109,6 +112,28 @@ class MultiLagFilter {
   double t_last_ = 0;
   State x_[3];
   Cov P_[3];
+};
+
+// The live path's filter: MultiLagFilter with its random-walk intensity refitted
+// (fit_multi_lag_noise) to the last `window` frames' estimates every `refit_every` frames, as
+// AdaptiveLagCompensator (dynamics.h) does for one lag: the calibration trajectory's q does
+// not transfer to a grasp. update() allocates only in a refit.
+class AdaptiveMultiLagFilter {
+ public:
+  explicit AdaptiveMultiLagFilter(const MultiLagSettings& s, int window = 300, int refit_every = 150);
+  void reset();
+  void update(double t_s, const Eigen::Ref<const Eigen::MatrixXd>& z, const Eigen::Ref<const Eigen::MatrixXd>& z_var,
+              Eigen::Vector3d& f, Eigen::Vector3d& f_var);
+  const Eigen::Vector3d& intensity() const { return kf_.settings().q_n2_per_s; }
+  int refits() const { return refits_; }
+
+ private:
+  void refit();
+  MultiLagFilter kf_;
+  int window_, refit_every_;
+  std::vector<double> t_ring_;
+  std::vector<Eigen::MatrixXd> z_ring_, v_ring_;
+  int head_ = 0, count_ = 0, since_refit_ = 0, refits_ = 0;
 };
 
 // Offline: forward filter and RTS smoother per stream segment (split at gaps >

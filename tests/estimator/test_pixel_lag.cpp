@@ -13,6 +13,7 @@
 #include "common/error.h"
 #include "estimator/dynamics.h"
 #include "estimator/fit.h"
+#include "estimator/live_predictor.h"
 #include "estimator/model_file.h"
 #include "session/session.h"
 
@@ -356,6 +357,18 @@ TEST(DynMethod, ATwoLagFingerIsPredictedBetterThanByOneLagOnStreamsAndHoldEnds) 
   // Measured: stream 0.087 against 0.160 N, hold ends 0.105 against 0.257 N.
   EXPECT_LT(dyn_stream, 0.7 * lag_stream) << "stream: dyn " << dyn_stream << " N, lag " << lag_stream << " N";
   EXPECT_LT(dyn_hold, 0.7 * lag_hold) << "hold ends: dyn " << dyn_hold << " N, lag " << lag_hold << " N";
+  // Live: the causal path the daemon runs (estimator/live_predictor.h) on the same stream.
+  // The causal filter cannot look ahead as the smoother does; dyn keeps its lead over lag.
+  auto live_rms = [&](const ModelFile& m) {
+    const Predictor pred(m.model);
+    LivePredictor live(m, pred);
+    Eigen::MatrixXd FL(vs.fs.P.rows(), 3);
+    for (Eigen::Index i = 0; i < vs.fs.P.rows(); ++i)
+      FL.row(i) = live.process_registered(vs.fs.t_ns[size_t(i)], vs.fs.P.row(i).transpose()).force.transpose();
+    return rms(FL, vs.truth);
+  };
+  const double dyn_live = live_rms(dyn), lag_live = live_rms(lag);
+  EXPECT_LT(dyn_live, 0.8 * lag_live) << "live: dyn " << dyn_live << " N, lag " << lag_live << " N";
   // Through the file: the same predictions.
   const auto path = std::filesystem::temp_directory_path() / ("nf_dyn_model_" + std::to_string(::getpid()) + ".h5");
   write_model(dyn, path);
