@@ -15,8 +15,8 @@
 namespace nf {
 
 std::vector<std::string> method_names() {
-  return {"002",        "002-robust",  "lag",      "cv",  "lag-cv", "poly", "lag-poly",
-          "001-linear", "001-sigmoid", "001-lwls", "dyn", "auto"};
+  return {"002",        "002-robust",  "lag",      "cv",  "lag-cv",   "poly", "lag-poly",
+          "001-linear", "001-sigmoid", "001-lwls", "dyn", "dyn-poly", "auto"};
 }
 
 Method parse_method(const std::string& name) {
@@ -42,9 +42,9 @@ Method parse_method(const std::string& name) {
   }
   if (name == "lag" || name == "lag-cv" || name == "lag-poly") m.lag = true;
   if (name == "cv" || name == "lag-cv") m.cv_shrinkage = true;
-  if (name == "poly" || name == "lag-poly") m.poly = true, m.options.gate = true;
+  if (name == "poly" || name == "lag-poly" || name == "dyn-poly") m.poly = true, m.options.gate = true;
   if (name == "auto") m.select = true;
-  if (name == "dyn") m.dyn = m.lag = true;  // `model` stays the whole-frame lag model
+  if (name == "dyn" || name == "dyn-poly") m.dyn = m.lag = true;  // `model` stays the whole-frame lag model
   if (m.lag || m.cv_shrinkage || m.poly || m.select) return m;
   std::string all;
   for (const auto& n : method_names()) all += (all.empty() ? "" : ", ") + n;
@@ -196,13 +196,14 @@ Eigen::MatrixXd columns(const Eigen::MatrixXd& P, const std::vector<int>& cols) 
 // Method dyn: the lag clusters (estimator/lag_clusters.h) beside the whole-frame lag model,
 // their σ calibrated by 5-fold CV as every method's is: out-of-fold cluster estimates (runs
 // of frames dealt to the folds), through the smoother, against the measured force.
-void fit_dyn(const FrameSet& fs, const session::Session& s, const FitOptions& options, bool can_cv, ModelFile& mf,
-             nlohmann::json& selection, Eigen::Vector3d& cv_rms_out) {
+void fit_dyn(const FrameSet& fs, const session::Session& s, const FitOptions& options, bool poly, bool can_cv,
+             ModelFile& mf, nlohmann::json& selection, Eigen::Vector3d& cv_rms_out) {
   const ForceStream fsm = force_stream(s);
   const std::vector<double> ft = seconds(fs.t_ns, fsm.t0_ns);
   PixelLags pl;
   LagClusterModel& lc = mf.clusters;
-  lc = fit_lag_clusters(fs.P, ft, fsm.t, fsm.f, fs.rows, fs.cols, options, PixelLagSettings{}.tau_grid, &pl);
+  lc = fit_lag_clusters(fs.P, ft, fsm.t, fsm.f, fs.rows, fs.cols, options, PixelLagSettings{}.tau_grid,
+                        [&](int n) { return make_fitter(1, n, options, poly); }, &pl);
   std::vector<int> sizes;
   for (const auto& px : lc.pixels) sizes.push_back(int(px.size()));
   selection["dyn_tau_s"] = lc.tau_s;
@@ -217,7 +218,7 @@ void fit_dyn(const FrameSet& fs, const session::Session& s, const FitOptions& op
     const std::vector<int>& px = lc.pixels[size_t(c)];
     const Eigen::MatrixXd target = lagged_force(fsm, ft, lc.tau_s[size_t(c)]);
     const CvPredictions cvp = cv_predict(columns(fs.P, px), target, kFolds,
-                                         make_fitter(1, int(px.size()), options, false), cov_block(k));
+                                         make_fitter(1, int(px.size()), options, poly), cov_block(k));
     // Each cluster's σ calibrated against its own lagged force, out of fold: the filter
     // weighs the clusters by how well each really estimates its state.
     const Eigen::Vector3d scale = coverage_scale(cvp.F - target, sd_of(cvp.cov));
@@ -351,7 +352,23 @@ ModelFile fit(const FrameSet& fs, const RegistrationSettings& reg, const Method&
     chosen = lag ? (poly ? "lag-poly" : cv ? "lag-cv" : "lag") : (poly ? "poly" : cv ? "cv" : "002-robust");
   }
   mf.model = make_fitter(fs.rows, fs.cols, options, poly)(fs.P, target);
-  if (method.dyn) fit_dyn(fs, s, options, can_cv, mf, selection, cv_rms_chosen);
+  if (method.dyn) {
+    fit_dyn(fs, s, options, poly, can_cv, mf, selection, cv_rms_chosen);
+  } else if (method.select && lag) {
+    // auto chose a lag model: the pixels' own lags when they fall in more than one cluster
+    // (a choice made on held-out frames, estimator/pixel_lag.h); one cluster is the lag
+    // model already fitted.
+    ModelFile d = mf;
+    nlohmann::json sel = selection;
+    Eigen::Vector3d rms = cv_rms_chosen;
+    fit_dyn(fs, s, options, poly, can_cv, d, sel, rms);
+    if (d.clusters.clusters() > 1) {
+      mf = std::move(d), selection = std::move(sel), cv_rms_chosen = rms;
+      chosen = poly ? "dyn-poly" : "dyn";
+    } else {
+      selection["dyn_tau_s"] = d.clusters.tau_s;  // one cluster: the lag model stands
+    }
+  }
   if ((method.calibrate_cov || method.select) && can_cv) {
     mf.model.cov_scale = coverage_scale(cvp.F - fs.F, sd_of(cvp.cov));
     if (lag && sequence) {

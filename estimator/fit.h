@@ -55,11 +55,13 @@ struct FrameSet {
 //               τ from the force history, the pixels in lag clusters, a 002-robust model
 //               per cluster against its lagged force, predictions by the multi-lag state
 //               estimator (smoother offline, causal live; single frames at steady state)
+//   dyn-poly    dyn with the quadratic + shear-cube response per cluster
 //   auto        by 5-fold CV on the calibration session only (runs of frames dealt to the
 //               folds): the lag model when its lag-compensated out-of-fold predictions are
 //               closer to the measured force than the plain model's; CV λ when it beats
 //               the analytic one; then the linear or the polynomial response, whichever
-//               has the lower CV RMS (compensated, for a lag model)
+//               has the lower CV RMS (compensated, for a lag model); a lag model becomes
+//               dyn / dyn-poly when the pixels' own lags fall in more than one cluster
 // Every method's covariance is calibrated: a per-axis factor on σ from 5-fold CV on the
 // calibration session (LinearModel::cov_scale).
 struct Method {

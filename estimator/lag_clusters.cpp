@@ -30,7 +30,7 @@ double lag_fit_score(const Eigen::Ref<const Eigen::MatrixXd>& P, const Eigen::Ma
 LagClusterModel fit_lag_clusters(const Eigen::Ref<const Eigen::MatrixXd>& P, const std::vector<double>& frame_t_s,
                                  const std::vector<double>& force_t_s, const Eigen::Ref<const Eigen::MatrixXd>& force,
                                  int rows, int cols, const FitOptions& options, const std::vector<double>& tau_grid,
-                                 PixelLags* lags_out) {
+                                 const std::function<FitModel(int)>& fitter, PixelLags* lags_out) {
   if (P.cols() != Eigen::Index(rows) * cols)
     throw Error("fit_lag_clusters: " + std::to_string(P.cols()) + " pixels for a " + std::to_string(rows) + "×" +
                 std::to_string(cols) + " resolution");
@@ -56,7 +56,7 @@ LagClusterModel fit_lag_clusters(const Eigen::Ref<const Eigen::MatrixXd>& P, con
         const double refined =
             estimate_tau(tau_grid, [&](double t) { return lag_fit_score(Pc, lagged(t), 1, n, options); }).tau_s;
         tau[c] = refined;
-        m.models.push_back(fit_linear(Pc, lagged(refined), 1, n, options));
+        m.models.push_back(fitter(n)(Pc, lagged(refined)));
       } catch (const Error& e) {
         failed = c, why = e.what();
       }

@@ -3,11 +3,13 @@
 // coloration lag (estimator/pixel_lag.h), each group a 002 linear model fitted against the
 // force lagged by the group's τ, and at prediction the multi-lag state estimator over the
 // frame sequence (causal live, smoother offline; a single frame at steady state).
+#include <functional>
 #include <vector>
 
 #include <Eigen/Core>
 
 #include "estimator/linear_model.h"
+#include "estimator/model_selection.h"
 #include "estimator/pixel_lag.h"
 
 namespace nf {
@@ -36,12 +38,13 @@ double lag_fit_score(const Eigen::Ref<const Eigen::MatrixXd>& P, const Eigen::Ma
 // P: k×N registered frames at frame_t_s [s]; the force history force_t_s, force (m×3) on
 // the same time base. rows, cols: the registered resolution (N = rows·cols). The clusters
 // come from fit_pixel_lags; each cluster's τ is then refined by lag_fit_score over `tau_grid`
-// (estimate_tau), so one cluster is exactly the whole-frame lag model. lags_out, when
+// (estimate_tau), so one cluster is exactly the whole-frame lag model. fitter(n) fits a
+// cluster of n pixels (linear, or the quadratic response for `dyn-poly`). lags_out, when
 // given, gets the per-pixel lag fit. Throws nf::Error as fit_pixel_lags and fit_linear do.
 LagClusterModel fit_lag_clusters(const Eigen::Ref<const Eigen::MatrixXd>& P, const std::vector<double>& frame_t_s,
                                  const std::vector<double>& force_t_s, const Eigen::Ref<const Eigen::MatrixXd>& force,
                                  int rows, int cols, const FitOptions& options, const std::vector<double>& tau_grid,
-                                 PixelLags* lags_out = nullptr);
+                                 const std::function<FitModel(int)>& fitter, PixelLags* lags_out = nullptr);
 
 // The clusters' image estimates of one frame: z (K×3, each cluster's estimate of its own
 // lagged force) and z_var (K×3, variances; +inf where the cluster's predictor flagged the

@@ -369,6 +369,11 @@ TEST(DynMethod, ATwoLagFingerIsPredictedBetterThanByOneLagOnStreamsAndHoldEnds) 
   };
   const double dyn_live = live_rms(dyn), lag_live = live_rms(lag);
   EXPECT_LT(dyn_live, 0.8 * lag_live) << "live: dyn " << dyn_live << " N, lag " << lag_live << " N";
+  // auto sees the two lags (held-out clustering) and takes them.
+  FitReport ra;
+  const ModelFile au = fit(c.fs, reg, parse_method("auto"), c.s, &ra);
+  EXPECT_EQ(au.clusters.clusters(), 2) << ra.chosen;
+  EXPECT_TRUE(ra.chosen == "dyn" || ra.chosen == "dyn-poly") << ra.chosen;
   // Through the file: the same predictions.
   const auto path = std::filesystem::temp_directory_path() / ("nf_dyn_model_" + std::to_string(::getpid()) + ".h5");
   write_model(dyn, path);
