@@ -1,6 +1,8 @@
 # The synthetic phantom finger: test/demo tooling. The estimator must never link it.
 add_library(nf_phantom
   phantom.cpp
+  family.cpp
+  tissue.cpp
   trajectory.cpp
   session.cpp
 )

@@ -33,17 +33,25 @@ cv::Size parse_size(const std::string& s) {
 int main(int argc, char** argv) {
   using namespace nf::phantom;
   SessionOptions o;
-  std::string out_dir, size = "320x240", kind = "cartesian", order = "serpentine", frames = "hold-end";
-  bool no_pose = false, force = false, quiet = false;
+  std::string out_dir, band = "0.1:1.5", size = "320x240", kind = "cartesian", order = "serpentine", frames = "hold-end";
+  bool no_pose = false, force = false, quiet = false, list_families = false;
 
+  std::string family_help = "Population family (default: classic):";
+  for (const auto& f : families()) family_help += "\n  " + f.name + (f.held_back ? " [HELD BACK]" : "") + ": " + f.description;
   CLI::App app{"nailforce-phantom: synthetic fingernail-coloration sessions (import format)"};
-  app.add_option("-o,--out", out_dir, "Output directory (written as DIR.tmp-PID, then renamed)")->required();
+  app.add_flag("--list-families", list_families, "List the population families and exit");
+  auto* out_opt = app.add_option("-o,--out", out_dir, "Output directory (written as DIR.tmp-PID, then renamed)");
+  app.add_option("--family", o.family, family_help);
   app.add_option("--subject", o.subject, "Subject index (finger anatomy and physiology)")->capture_default_str();
   app.add_option("--subject-seed", o.subject_seed, "Population seed for the subject")->capture_default_str();
   app.add_option("--seed", o.seed, "Session seed (noise, pose, lighting, order)")->capture_default_str();
   app.add_option("--finger", o.finger, "Finger name written to meta.json")->capture_default_str();
-  app.add_option("--trajectory", kind, "cartesian | cylindrical | random")
-      ->check(CLI::IsMember({"cartesian", "cylindrical", "random"}))->capture_default_str();
+  app.add_option("--trajectory", kind,
+                 "cartesian | cylindrical | random | smooth (grasp-like forces, --frames all)")
+      ->check(CLI::IsMember({"cartesian", "cylindrical", "random", "smooth"}))->capture_default_str();
+  app.add_option("--duration", o.trajectory.duration_s, "Smooth trajectory: length of the grasp [s]")
+      ->capture_default_str();
+  app.add_option("--band", band, "Smooth trajectory: frequency band LO:HI [Hz]")->capture_default_str();
   app.add_option("--order", order,
                  "serpentine (small steps; random: nearest-neighbour path) | shuffled")
       ->check(CLI::IsMember({"serpentine", "shuffled"}))->capture_default_str();
@@ -72,13 +80,38 @@ int main(int argc, char** argv) {
   app.add_flag("-q,--quiet", quiet, "No progress output");
 
   CLI11_PARSE(app, argc, argv);
+  if (list_families) {
+    for (const auto& f : families())
+      std::printf("%-16s %s%s\n", f.name.c_str(), f.held_back ? "[HELD BACK] " : "", f.description.c_str());
+    return 0;
+  }
+  if (out_opt->count() == 0) {
+    std::fprintf(stderr, "nailforce-phantom: --out is required\n");
+    return 2;
+  }
   nf::out::remove_temporaries_on_signals();  // Ctrl-C leaves no DIR.tmp-<pid> behind
 
   try {
     o.size = parse_size(size);
+    if (!o.family.empty()) {
+      (void)family_info(o.family);
+      const Subject subj = session_subject(o);
+      if (app.count("--size") == 0 && subj.camera_size.width > 0) o.size = subj.camera_size;
+    }
+    {
+      const auto colon = band.find(':');
+      try {
+        if (colon == std::string::npos) throw std::invalid_argument("no colon");
+        o.trajectory.f_lo_hz = std::stod(band.substr(0, colon));
+        o.trajectory.f_hi_hz = std::stod(band.substr(colon + 1));
+      } catch (const std::exception&) {
+        throw nf::Error("--band must look like 0.1:1.5, got '" + band + "'");
+      }
+    }
     o.pose_jitter = !no_pose;
     o.trajectory.kind = kind == "cartesian"     ? TrajectoryKind::Cartesian
                         : kind == "cylindrical" ? TrajectoryKind::Cylindrical
+                        : kind == "smooth"      ? TrajectoryKind::Smooth
                                                 : TrajectoryKind::Random;
     o.trajectory.order = order == "shuffled" ? Order::Shuffled : Order::Serpentine;
     o.frames = frames == "all" ? FrameMode::All : FrameMode::HoldEnd;

@@ -124,6 +124,7 @@ double superellipse_radius(double s, double r, double p) {
 }
 
 float logistic(float z) { return 1.0f / (1.0f + std::exp(-z)); }
+float soft_plus(float x) { return 0.5f * (x + std::sqrt(x * x + 0.25f)); }
 
 }  // namespace
 
@@ -197,6 +198,7 @@ struct SigmoidEntry {
 
 struct Renderer::Impl {
   Subject subject;
+  size_t lag_elements = 1;
   cv::Size size;
   int margin = 0;
   cv::Size canon_size;
@@ -210,9 +212,17 @@ struct Renderer::Impl {
   std::vector<int32_t> offset;  // pixel index into the canonical image
   std::vector<float> base_r, base_g, base_b, bg_part, pulse_w, shear_x, shear_y;
   std::vector<SigmoidEntry> sigmoids;
+  // Per finger pixel: the two lag elements bracketing its τ and the weight of the second.
+  std::vector<uint8_t> lag_lo, lag_hi;
+  std::vector<float> lag_w, pixel_tau;
   std::array<float, 256> noise_sd{};
 
   void build();
+  void assign_lags(const std::vector<double>& log_tau, const std::vector<float>& slow_field);
+  // Everything after the green change dg (one value per finger pixel): pulse, albedo,
+  // warp, defocus, gain, noise, quantisation.
+  cv::Mat finish(const std::vector<float>& dg, const Pose& pose, double t_s, double light_gain,
+                 uint64_t noise_seed, const RenderOptions& opt) const;
   cv::Matx23d warp(const Pose& pose) const;  // canonical -> output
   cv::Point2d map(const Pose& pose, cv::Point2d p_nominal) const;
 };
@@ -227,7 +237,7 @@ Geometry nominal_geometry(const Subject& S, cv::Size size) {
   const double base = std::min<double>(W, H * 4.0 / 3.0);
   const double R = S.finger_width_frac * base / 2.0;
   g.half_width_px = R;
-  const double axis_x = (W - 1) / 2.0;
+  const double axis_x = (W - 1) / 2.0 + S.axis_offset_frac * W;
   const double cap_y = S.tip_margin_frac * H + S.cap_elongation * R;
   g.tip_px = {axis_x, cap_y - S.cap_elongation * R};
   g.nail_center_px = {axis_x, cap_y - S.nail_center_v * R};
@@ -273,7 +283,9 @@ void Renderer::Impl::build() {
   const double cap_y = tip.y + k * R;
 
   const double an = S.nail_half_width, bn = S.nail_half_length, vn = S.nail_center_v;
-  const double p = S.nail_exponent, ld = S.lunula_depth, fe = S.free_edge_width;
+  const double p = S.nail_exponent, ld = S.lunula_depth;
+  const double fe = S.free_edge_visible ? S.free_edge_width : 0.0;
+  const bool lunula_on = S.lunula_visible && ld > 0;
 
   // Per-subject fixed random structure.
   std::mt19937_64 g(derive_seed(S.texture_seed, 1));
@@ -304,10 +316,12 @@ void Renderer::Impl::build() {
     const double s = u / an, r = (v - vn) / bn;
     pt.nail = std::pow(std::abs(s), p) + std::pow(std::abs(r), p) <= 1.0;
     if (!pt.nail) return pt;
-    const double ls = s / 0.62, lr = (r + 1.0) / ld;
-    pt.lunula = ls * ls + lr * lr <= 1.0;
+    if (lunula_on) {
+      const double ls = s / 0.62, lr = (r + 1.0) / ld;
+      pt.lunula = ls * ls + lr * lr <= 1.0;
+    }
     const double r_edge = std::pow(std::max(0.0, 1.0 - std::pow(std::abs(s), p)), 1.0 / p);
-    pt.free_edge = r > std::max(r_edge - fe, 0.55);  // white margin at the tip only
+    pt.free_edge = fe > 0 && r > std::max(r_edge - fe, 0.55);  // white margin at the tip only
     return pt;
   };
 
@@ -321,6 +335,7 @@ void Renderer::Impl::build() {
     d = std::min(d, 0.8 * std::abs(rho_n - 1.0) * std::min(an, bn));
     if (rho_n < 1.0) {
       if (r > 0.3) return 0.0;
+      if (!lunula_on) return d;
       const double ls = s / 0.62, lr = (r + 1.0) / ld;
       d = std::min(d, 0.8 * std::abs(std::sqrt(ls * ls + lr * lr) - 1.0) * std::min(0.62 * an, ld * bn));
     }
@@ -347,6 +362,8 @@ void Renderer::Impl::build() {
 
   constexpr int kSub = 4;
   const double sd_x = S.skin.lateral_gain;
+  std::vector<double> log_tau;
+  std::vector<float> slow_field;
   for (int yc = 0; yc < canon_size.height; ++yc) {
     const double y = yc - margin;
     const double v_c = (cap_y - y) / R;
@@ -389,20 +406,26 @@ void Renderer::Impl::build() {
       // Shading of a capsule-shaped finger under dome light.
       const double rho = v <= 0 ? std::abs(u) : std::sqrt(u * u + (v / k) * (v / k));
       const double nz = std::sqrt(std::max(0.0, 1.0 - rho * rho));
-      const double shade = 0.62 + 0.38 * std::sqrt(nz);
+      double shade = 0.62 + 0.38 * std::sqrt(nz);
+      if (S.light_tilt != 0) {  // a directional component on top of the dome
+        const double az = S.light_azimuth_deg * kPi / 180.0;
+        const double n_v = v <= 0 ? 0.0 : v / k;
+        shade *= std::max(0.2, 1.0 + S.light_tilt * (std::cos(az) * u + std::sin(az) * n_v));
+      }
 
       // Texture: skin grain, nail ridges, skin creases, nail fold.
-      const double grain = 0.022 * lattice_noise(u / 0.05, v / 0.05, tex_seed1) +
-                           0.018 * lattice_noise(u / 0.13, v / 0.13, tex_seed2);
+      const double tg = S.texture_gain;
+      const double grain = (0.022 * lattice_noise(u / 0.05, v / 0.05, tex_seed1) +
+                            0.018 * lattice_noise(u / 0.13, v / 0.13, tex_seed2)) * tg;
       double skin_tex = 1.0 + grain;
       const double base_v = vn - bn;  // nail base (proximal end) on the axis
       for (int j = 0; j < 4; ++j) {
         const double vj = base_v - 0.35 - 0.13 * j + 0.03 * std::sin(3.0 * u + crease_phase[j]);
         const double dj = (v - vj) / 0.022;
-        skin_tex -= (0.09 - 0.015 * j) * std::exp(-dj * dj) * (1.0 - smoothstep(0.6, 0.95, std::abs(u)));
+        skin_tex -= (0.09 - 0.015 * j) * std::exp(-dj * dj) * (1.0 - smoothstep(0.6, 0.95, std::abs(u))) * tg;
       }
       skin_tex *= 1.0 - 0.14 * std::exp(-dn / 0.035);  // nail fold / cuticle line
-      const double nail_tex = 1.0 + 0.5 * grain + 0.012 * std::sin(2 * kPi * ridge_freq * s + ridge_phase);
+      const double nail_tex = 1.0 + 0.5 * grain + 0.012 * tg * std::sin(2 * kPi * ridge_freq * s + ridge_phase);
 
       std::array<double, 3> alb{};
       for (int c = 0; c < 3; ++c)
@@ -470,6 +493,24 @@ void Renderer::Impl::build() {
       add(S.skin, w_skin, Fg[6], Fg[7], Fg[8], -sd_x * side_u);
       add(S.proximal_skin, w_prox, Fg[9], Fg[10], Fg[11], 0.0);
 
+      // The pixel's loading τ: the regions' τ mixed by response weight, a smooth field.
+      if (!S.dynamics.elements.empty()) {
+        const auto& D = S.dynamics;
+        double sw = 0, slog = 0;
+        auto mix = [&](const RegionResponse& rr, double weight, double tau) {
+          const double wgt = std::abs(rr.amplitude_dn * weight);
+          sw += wgt;
+          slog += wgt * std::log(tau);
+        };
+        mix(S.distal, w_distal, D.tau_distal_s);
+        mix(S.middle, w_middle, D.tau_middle_s);
+        mix(S.skin, w_skin, D.tau_skin_s);
+        mix(S.proximal_skin, w_prox, D.tau_proximal_s);
+        const double lt = sw > 1e-9 ? slog / sw : std::log(D.tau_middle_s);
+        log_tau.push_back(lt + D.tau_spread * Fg[14](xc));
+        slow_field.push_back(static_cast<float>(Fg[15](xc)));
+      }
+
       // Ground-truth label at the pixel centre.
       Region label = Region::Background;
       if (cov >= 0.5) {
@@ -491,7 +532,47 @@ void Renderer::Impl::build() {
     }
   }
 
-  for (int i = 0; i < 256; ++i) noise_sd[static_cast<size_t>(i)] = static_cast<float>(std::sqrt(0.9 + 0.006 * i));
+  for (int i = 0; i < 256; ++i)
+    noise_sd[static_cast<size_t>(i)] = static_cast<float>(std::sqrt(0.9 + 0.006 * i) * S.noise_gain);
+  assign_lags(log_tau, slow_field);
+}
+
+void Renderer::Impl::assign_lags(const std::vector<double>& log_tau, const std::vector<float>& slow_field) {
+  const size_t n = offset.size();
+  const auto& D = subject.dynamics;
+  lag_lo.assign(n, 0);
+  lag_hi.assign(n, 0);
+  lag_w.assign(n, 0.0f);
+  pixel_tau.assign(n, static_cast<float>(subject.tau_s));
+  if (D.elements.empty()) return;
+  if (D.elements.size() > 255) throw nf::Error("phantom: at most 255 lag elements");
+  lag_elements = D.elements.size();
+  // Slow patches: the top slow_patch_share of the slow field, with a soft edge.
+  float threshold = 2.0f;
+  if (D.slow_patch_share > 0 && n > 0) {
+    std::vector<float> sorted = slow_field;
+    const auto q = static_cast<size_t>(std::clamp(1.0 - D.slow_patch_share, 0.0, 1.0) * double(n - 1));
+    std::nth_element(sorted.begin(), sorted.begin() + static_cast<long>(q), sorted.end());
+    threshold = sorted[q];
+  }
+  std::vector<double> le(D.elements.size());
+  for (size_t k = 0; k < le.size(); ++k) le[k] = std::log(D.elements[k]);
+  for (size_t i = 0; i < n; ++i) {
+    double lt = log_tau[i];
+    if (D.slow_patch_share > 0)
+      lt += std::log(D.slow_patch_factor) * smoothstep(threshold - 0.05, threshold + 0.05, slow_field[i]);
+    lt = std::clamp(lt, le.front(), le.back());
+    pixel_tau[i] = static_cast<float>(std::exp(lt));
+    const size_t hi = static_cast<size_t>(std::upper_bound(le.begin(), le.end(), lt) - le.begin());
+    if (hi >= le.size()) {
+      lag_lo[i] = lag_hi[i] = static_cast<uint8_t>(le.size() - 1);
+      continue;
+    }
+    const size_t lo = hi == 0 ? 0 : hi - 1;
+    lag_lo[i] = static_cast<uint8_t>(lo);
+    lag_hi[i] = static_cast<uint8_t>(hi);
+    lag_w[i] = hi == lo ? 0.0f : static_cast<float>((lt - le[lo]) / (le[hi] - le[lo]));
+  }
 }
 
 Renderer::Renderer(const Subject& subject, cv::Size size) : impl_(std::make_unique<Impl>()) {
@@ -527,18 +608,10 @@ cv::Mat Renderer::render(const Eigen::Vector3d& tissue_force_n, const Pose& pose
   const auto fx = static_cast<float>(tissue_force_n.x());
   const auto fy = static_cast<float>(tissue_force_n.y());
   const auto fz = static_cast<float>(tissue_force_n.z());
-  auto soft_plus = [](float x) { return 0.5f * (x + std::sqrt(x * x + 0.25f)); };
   const float spn = soft_plus(-fy) - soft_plus(0.0f);
   const float spp = soft_plus(fy) - soft_plus(0.0f);
   const auto tx = static_cast<float>(std::tanh(tissue_force_n.x() / S.shear_x_scale_n));
   const auto ty = static_cast<float>(std::tanh(tissue_force_n.y() / S.shear_y_scale_n));
-
-  // Pulsatile blood volume: cardiac-like waveform with respiratory modulation.
-  float pulse = 0;
-  if (opt.pulse) {
-    const double phase = 2 * kPi * S.heart_rate_hz * t_s + 0.25 * std::sin(2 * kPi * 0.25 * t_s);
-    pulse = static_cast<float>(S.pulse_amp * (std::sin(phase) + 0.35 * std::sin(2 * phase - 0.8)) / 1.2);
-  }
 
   // Green change per finger pixel.
   const size_t n = m.offset.size();
@@ -548,7 +621,63 @@ cv::Mat Renderer::render(const Eigen::Vector3d& tissue_force_n, const Pose& pose
     const float d = fz + e.kx * fx + e.kyn * spn + e.kyp * spp;
     dg[static_cast<size_t>(e.pixel)] += e.amp * (logistic((d - e.x0) * e.inv_w) - e.s0);
   }
+  return m.finish(dg, pose, t_s, light_gain, noise_seed, opt);
+}
 
+cv::Mat Renderer::render(const std::vector<Eigen::Vector3d>& states, const Pose& pose, double t_s,
+                         double light_gain, std::mt19937_64& rng, const RenderOptions& opt) const {
+  const Impl& m = *impl_;
+  const Subject& S = m.subject;
+  if (states.size() != m.lag_elements)
+    throw nf::Error("phantom: render got " + std::to_string(states.size()) + " tissue states, subject " + S.id +
+                    " has " + std::to_string(m.lag_elements) + " lag elements");
+  const uint64_t noise_seed = rng();
+  const size_t n = m.offset.size();
+  std::vector<float> dg(n), fx(n), fy(n), fz(n), spn(n), spp(n);
+  const float sp0 = soft_plus(0.0f);
+  for (size_t i = 0; i < n; ++i) {
+    const Eigen::Vector3d& a = states[m.lag_lo[i]];
+    const Eigen::Vector3d f = a + static_cast<double>(m.lag_w[i]) * (states[m.lag_hi[i]] - a);
+    fx[i] = static_cast<float>(f.x());
+    fy[i] = static_cast<float>(f.y());
+    fz[i] = static_cast<float>(f.z());
+    spn[i] = soft_plus(-fy[i]) - sp0;
+    spp[i] = soft_plus(fy[i]) - sp0;
+    dg[i] = m.shear_x[i] * static_cast<float>(std::tanh(f.x() / S.shear_x_scale_n)) +
+            m.shear_y[i] * static_cast<float>(std::tanh(f.y() / S.shear_y_scale_n));
+  }
+  for (const SigmoidEntry& e : m.sigmoids) {
+    const auto p = static_cast<size_t>(e.pixel);
+    const float d = fz[p] + e.kx * fx[p] + e.kyn * spn[p] + e.kyp * spp[p];
+    dg[p] += e.amp * (logistic((d - e.x0) * e.inv_w) - e.s0);
+  }
+  return m.finish(dg, pose, t_s, light_gain, noise_seed, opt);
+}
+
+size_t Renderer::lag_elements() const { return impl_->lag_elements; }
+
+cv::Mat Renderer::tau_map() const {
+  const Impl& m = *impl_;
+  cv::Mat canon(m.canon_size, CV_32F, cv::Scalar(0));
+  auto* px = canon.ptr<float>();
+  for (size_t i = 0; i < m.offset.size(); ++i) px[m.offset[i]] = m.pixel_tau[i];
+  cv::Mat out;
+  cv::warpAffine(canon, out, cv::Mat(m.warp(Pose{})), m.size, cv::INTER_NEAREST, cv::BORDER_CONSTANT,
+                 cv::Scalar(0));
+  return out;
+}
+
+cv::Mat Renderer::Impl::finish(const std::vector<float>& dg, const Pose& pose, double t_s, double light_gain,
+                               uint64_t noise_seed, const RenderOptions& opt) const {
+  const Impl& m = *this;
+  const Subject& S = m.subject;
+  // Pulsatile blood volume: cardiac-like waveform with respiratory modulation.
+  float pulse = 0;
+  if (opt.pulse) {
+    const double phase = 2 * kPi * S.heart_rate_hz * t_s + 0.25 * std::sin(2 * kPi * 0.25 * t_s);
+    pulse = static_cast<float>(S.pulse_amp * (std::sin(phase) + 0.35 * std::sin(2 * phase - 0.8)) / 1.2);
+  }
+  const size_t n = m.offset.size();
   cv::Mat canon = m.canon_static.clone();
   auto* px = canon.ptr<cv::Vec3f>();
   const auto gr = static_cast<float>(S.channel_gain[0]);
@@ -565,6 +694,8 @@ cv::Mat Renderer::render(const Eigen::Vector3d& tissue_force_n, const Pose& pose
   cv::Mat warped;
   cv::warpAffine(canon, warped, cv::Mat(m.warp(pose)), m.size, cv::INTER_LINEAR,
                  cv::BORDER_REPLICATE);
+  if (S.defocus_px > 0) cv::GaussianBlur(warped, warped, cv::Size(0, 0), S.defocus_px, S.defocus_px,
+                                         cv::BORDER_REPLICATE);
 
   cv::Mat out(m.size, CV_8UC3);
   detail::Xoshiro256 noise(noise_seed);
@@ -619,6 +750,13 @@ cv::Mat render(const Subject& subject, const Eigen::Vector3d& tissue_force_n, co
     for (double v : {r->onset_n, r->saturation_n, r->spread_n, r->amplitude_dn, r->pull_gain,
                      r->push_gain, r->lateral_gain})
       put(v);
+  key += s.family + "|" + std::to_string(s.lunula_visible) + std::to_string(s.free_edge_visible) + "|";
+  for (double v : {s.nail_contrast, s.texture_gain, s.axis_offset_frac, s.light_tilt, s.light_azimuth_deg,
+                   s.exposure_gain, s.noise_gain, s.defocus_px, s.dynamics.tau_distal_s, s.dynamics.tau_middle_s,
+                   s.dynamics.tau_skin_s, s.dynamics.tau_proximal_s, s.dynamics.tau_spread,
+                   s.dynamics.slow_patch_share, s.dynamics.slow_patch_factor})
+    put(v);
+  for (double v : s.dynamics.elements) put(v);
 
   auto it = std::find_if(cache.begin(), cache.end(), [&](const Entry& e) { return e.key == key; });
   if (it == cache.end()) {

@@ -47,6 +47,25 @@ struct RegionResponse {
   double lateral_gain = 0;   // weight of -side(u)*fx in the drive
 };
 
+// Tissue coloration dynamics (001 §VIII). Classic subjects (`elements` empty) have one
+// first-order lag with Subject::tau_s everywhere. Family subjects have K lag elements
+// whose loading time constants are `elements`; each pixel's coloration follows its own
+// lagged force, a log-τ interpolation of the two elements that bracket the pixel's τ.
+// The pixel τ is the region's τ (tau_*_s; mixed by regional weight at boundaries) times a
+// smooth field exp(tau_spread * F(u,v)) and, in slow patches, slow_patch_factor.
+struct Dynamics {
+  std::vector<double> elements;    // loading τ of the lag elements, ascending [s]
+  double unload_ratio = 1.0;       // τ when the axis relaxes toward zero / τ loading
+  double level_slope_per_n = 0.0;  // fractional change of τ per N of the element's fz state
+  double level_ref_n = 3.0;        //   around this level; the factor is clamped to [0.5, 2]
+  double slow_weight = 0.0;        // share of a slow second term (001: 0.07 s and 1.4 s terms)
+  double slow_tau_s = 1.4;         // its time constant [s]
+  double tau_distal_s = 0.2, tau_middle_s = 0.2, tau_skin_s = 0.2, tau_proximal_s = 0.2;
+  double tau_spread = 0.0;         // per-pixel log-τ field amplitude
+  double slow_patch_share = 0.0;   // approximate share of finger pixels in slow patches
+  double slow_patch_factor = 3.0;  // τ multiplier in the slow patches
+};
+
 struct Subject {
   int index = 0;
   uint64_t population_seed = 0;
@@ -83,14 +102,83 @@ struct Subject {
   double shear_y_amp_dn = 10;    // longitudinal shear pattern amplitude [DN]
   double shear_x_scale_n = 6.5;  // tanh saturation scale of the lateral pattern [N]
   double shear_y_scale_n = 6.5;  // tanh saturation scale of the longitudinal pattern [N]
-  double tau_s = 0.2;            // coloration first-order time constant [s]
+  double tau_s = 0.2;            // coloration first-order time constant [s]; family
+                                 // subjects: the reference element's (FrameTruth::tissue)
   double heart_rate_hz = 1.2;
   double pulse_amp = 0.007;      // pulsatile modulation, fraction of base intensity
   uint64_t texture_seed = 0;     // fixed skin/nail texture and per-pixel fields
+
+  // Population families (issue 17). The defaults are the classic finger and camera.
+  std::string family;              // "" (classic) or a name from families()
+  Dynamics dynamics;
+  bool lunula_visible = true;
+  bool free_edge_visible = true;
+  double nail_contrast = 1.0;      // nail-skin tint at rest relative to classic (recorded;
+                                   // make_family_subject applies it to nail_rgb)
+  double texture_gain = 1.0;       // skin grain and creases, nail ridges
+  double axis_offset_frac = 0.0;   // finger axis offset from the image centre, fraction of W
+  double light_tilt = 0.0;         // directional share of the lighting (0: dome only)
+  double light_azimuth_deg = 0.0;  // its direction in the image (0: from image right)
+  double exposure_gain = 1.0;      // camera gain on the whole image (times the drift)
+  double noise_gain = 1.0;         // camera noise sd multiplier
+  double defocus_px = 0.0;         // Gaussian blur sd at the rendered size [px]
+  cv::Size camera_size{0, 0};      // the family's camera; {0, 0}: the session's size
 };
 
 // Subject `index` (>= 0) of the population drawn from `seed`.
 Subject make_subject(int index, uint64_t seed = 0);
+
+// ---------------------------------------------------------------------------------
+// Families: named distributions over subjects (docs/phantom.md "Population families").
+// `classic` is make_subject. Exactly one family is held back: no default, threshold or
+// method choice may be made on it; it is for reporting only.
+struct FamilyInfo {
+  std::string name;
+  std::string description;
+  bool held_back = false;
+};
+const std::vector<FamilyInfo>& families();
+const FamilyInfo& family_info(const std::string& name);  // throws nf::Error on unknown names
+// Subject `index` of family `family` ("" or "classic": make_subject). Deterministic in
+// (family, index, seed); the families draw from separate streams.
+Subject make_family_subject(const std::string& family, int index, uint64_t seed = 0);
+
+// ---------------------------------------------------------------------------------
+// Tissue state: the K lag elements of a subject, integrated from the force history.
+// Per element and axis: a first-order lag whose τ is the element's loading τ, times
+// unload_ratio when the axis relaxes (|input| < |state|), times the force-level factor
+// clamp(1 + level_slope * (state_z - level_ref), 0.5, 2); plus, if slow_weight > 0, a slow
+// lag with slow_tau_s mixed in: state = (1 - w) fast + w slow. Each step is exact for the
+// input held over it (exponential decay with the τ at the step start).
+// For the daemon's sim rig: TissueState t(subject); per time, t.advance(t_ns, force);
+// renderer.render(t.states(), ...).
+class TissueState {
+ public:
+  explicit TissueState(const Subject& subject);
+  size_t size() const { return out_.size(); }
+  // All elements at rest at `force`.
+  void reset(const Eigen::Vector3d& force);
+  // One step of dt_s with `force` as the input over it.
+  void step(double dt_s, const Eigen::Vector3d& force);
+  // To host time t_ns in steps of at most 1 ms with `force` over the interval; the first
+  // call resets the state to `force`. Earlier times than the last are ignored.
+  void advance(int64_t t_ns, const Eigen::Vector3d& force);
+  // The element states (K), the argument of Renderer::render(states, ...).
+  const std::vector<Eigen::Vector3d>& states() const { return out_; }
+  // The element whose τ is nearest Subject::tau_s (the classic single state).
+  const Eigen::Vector3d& reference() const { return out_[ref_]; }
+  size_t reference_index() const { return ref_; }
+  const std::vector<double>& element_tau_s() const { return tau_; }
+
+ private:
+  std::vector<double> tau_;
+  Dynamics d_;
+  bool simple_;  // one τ for every axis and level, no slow term: the classic update
+  size_t ref_ = 0;
+  std::vector<Eigen::Vector3d> fast_, slow_, out_;
+  int64_t t_ns_ = 0;
+  bool started_ = false;
+};
 
 // ---------------------------------------------------------------------------------
 // Rendering.
@@ -138,6 +226,14 @@ class Renderer {
   // Draws exactly one value from `rng`.
   cv::Mat render(const Eigen::Vector3d& tissue_force_n, const Pose& pose, double t_s,
                  double light_gain, std::mt19937_64& rng, const RenderOptions& opt = {}) const;
+  // The same with one state per lag element (TissueState::states(), size lag_elements()):
+  // every pixel's coloration follows its own mix of the element states. With all states
+  // equal it draws what render(state) draws (up to float rounding).
+  cv::Mat render(const std::vector<Eigen::Vector3d>& element_states, const Pose& pose, double t_s,
+                 double light_gain, std::mt19937_64& rng, const RenderOptions& opt = {}) const;
+  size_t lag_elements() const;
+  // The loading τ of each pixel [s] at the identity pose (CV_32F, 0 off the finger).
+  cv::Mat tau_map() const;
 
   // Ground-truth region labels (CV_8U, values of Region) in image coordinates.
   cv::Mat region_map(const Pose& pose = {}) const;
@@ -163,7 +259,9 @@ cv::Mat render(const Subject& subject, const Eigen::Vector3d& tissue_force_n, co
 // Trajectories (002 §2): setpoints inside the friction cone
 //   fz_min <= fz <= fz_max,  |fs| = sqrt(fx^2+fy^2) <= min(mu*fz, fs_max).
 
-enum class TrajectoryKind { Cartesian, Cylindrical, Random };
+// Smooth: a grasp-like continuous force (no setpoints): fz and shear as sums of
+// sinusoids of 0.1-1.5 Hz kept inside the cone, faded in and out; --frames all only.
+enum class TrajectoryKind { Cartesian, Cylindrical, Random, Smooth };
 enum class Order { Serpentine, Shuffled };
 enum class FrameMode { HoldEnd, All };
 
@@ -181,6 +279,8 @@ struct TrajectoryOptions {
   double ramp_s = 0.1;  // linear ramp between setpoints
   double lead_in_s = 0.5;  // zero force before the first ramp
   double tail_s = 0.5;     // zero force after the last ramp back to zero
+  double duration_s = 60;  // smooth: length of the grasp signal [s]
+  double f_lo_hz = 0.1, f_hi_hz = 1.5;  // smooth: frequency band
 };
 
 bool inside_cone(const Eigen::Vector3d& f, const TrajectoryOptions& opt, double tol = 1e-9);
@@ -198,6 +298,10 @@ struct SetpointPlan {
   size_t grid_size = 0;   // points in the full grid at df_used
 };
 SetpointPlan plan_setpoints(const TrajectoryOptions& opt, uint64_t seed);
+
+class Schedule;
+// The smooth grasp-like schedule (TrajectoryKind::Smooth): knots every 10 ms.
+Schedule smooth_schedule(const TrajectoryOptions& opt, uint64_t seed);
 
 // Piecewise-linear desired-force schedule. The standard form: lead-in at zero, then
 // per setpoint k a ramp of ramp_s from the previous setpoint and a hold of hold_s,
@@ -244,6 +348,7 @@ cv::Point2d apply_pose(const Geometry& g, const Pose& pose, cv::Point2d nominal_
 // Sessions.
 
 struct SessionOptions {
+  std::string family;         // "" (classic) or a name from families()
   int subject = 0;
   uint64_t subject_seed = 0;  // population seed for make_subject
   uint64_t seed = 1;          // session seed: noise, pose, lighting, shuffles
@@ -283,7 +388,9 @@ inline constexpr const char* kDirectionLabels[6] = {"+fx", "-fx", "+fy", "-fy", 
 struct FrameTruth {
   int64_t t_ns = 0;               // mid-exposure
   Eigen::Vector3d force{0, 0, 0};   // true applied force at t
-  Eigen::Vector3d tissue{0, 0, 0};  // coloration state (force low-passed with tau)
+  Eigen::Vector3d tissue{0, 0, 0};  // coloration state (force low-passed with tau); family
+                                    // subjects: the reference element (TissueState)
+  std::vector<Eigen::Vector3d> lag_states;  // family subjects: every element's state
   Eigen::Vector3d setpoint{0, 0, 0};
   Pose pose;
   double light_gain = 1;
@@ -306,6 +413,8 @@ struct Session {
 // Everything but the images; cheap. Throws nf::Error on invalid options.
 void validate(const SessionOptions& opt);
 Session simulate(const SessionOptions& opt);
+// The subject of a session: make_family_subject(opt.family, opt.subject, opt.subject_seed).
+Subject session_subject(const SessionOptions& opt);
 
 // Render frame i of a simulated session (uses FrameTruth::noise_seed).
 cv::Mat render_frame(const Renderer& renderer, const Session& s, size_t i,

@@ -241,15 +241,23 @@ void validate(const SessionOptions& o) {
                    o.sensor_noise_n, o.ripple_n, o.controller_tau_s})
     if (!(v >= 0 && std::isfinite(v))) bad("noise and pose settings must be finite and >= 0");
   if (o.rot_clamp_deg > 45 || o.trans_clamp_frac > 0.3) bad("pose clamps too large");
-  const Subject s = make_subject(o.subject, o.subject_seed);
+  const Subject s = session_subject(o);
   (void)nominal_geometry(s, o.size);
-  if (o.custom_setpoints.empty() && !o.directions) (void)plan_setpoints(o.trajectory, o.seed);
+  const bool smooth = o.trajectory.kind == TrajectoryKind::Smooth && o.custom_setpoints.empty() && !o.directions;
+  if (smooth && o.frames != FrameMode::All)
+    bad("--trajectory smooth has no holds: it needs --frames all");
+  if (smooth) (void)smooth_schedule(o.trajectory, o.seed);
+  else if (o.custom_setpoints.empty() && !o.directions) (void)plan_setpoints(o.trajectory, o.seed);
+}
+
+Subject session_subject(const SessionOptions& o) {
+  return make_family_subject(o.family, o.subject, o.subject_seed);
 }
 
 Session simulate(const SessionOptions& o) {
   validate(o);
   Session s;
-  s.subject = make_subject(o.subject, o.subject_seed);
+  s.subject = session_subject(o);
   s.subject.finger = o.finger;
   const Subject& S = s.subject;
 
@@ -262,6 +270,16 @@ Session simulate(const SessionOptions& o) {
       s.df_used = 0;
       s.grid_size = o.custom_setpoints.size();
       return standard_plan(o, o.custom_setpoints);
+    }
+    if (o.trajectory.kind == TrajectoryKind::Smooth) {
+      Plan p{smooth_schedule(o.trajectory, derive_seed(o.seed, kTrajectory)), {}};
+      const double half_exp = o.exposure_us * 1e-6 / 2, dur = p.schedule.duration_s();
+      for (int64_t i = 0;; ++i) {
+        const double tm = half_exp + static_cast<double>(i) / o.fps;
+        if (tm + half_exp > dur) break;
+        p.frames.push_back({tm, -1, -1, 0});
+      }
+      return p;
     }
     SetpointPlan sp = plan_setpoints(o.trajectory, derive_seed(o.seed, kTrajectory));
     s.df_used = sp.df_used;
@@ -285,7 +303,8 @@ Session simulate(const SessionOptions& o) {
   const int sub = std::max(1, static_cast<int>(std::ceil(2000.0 / o.force_hz)));
   const double h = period_s / sub;
   const double a_ctrl = o.controller_tau_s > 0 ? 1 - std::exp(-h / o.controller_tau_s) : 1.0;
-  const double a_tis = 1 - std::exp(-h / S.tau_s);
+  TissueState tis(S);
+  const bool per_pixel = !S.dynamics.elements.empty();
   const auto n_samples = static_cast<int64_t>(std::ceil(s.duration_s / period_s)) + 1;
   s.forces.reserve(static_cast<size_t>(n_samples));
 
@@ -296,6 +315,7 @@ Session simulate(const SessionOptions& o) {
 
   Eigen::Vector3d applied = Eigen::Vector3d::Zero(), tissue = applied, truth = applied;
   Eigen::Vector3d prev_truth = truth, prev_tissue = tissue, prev_desired = truth;
+  std::vector<Eigen::Vector3d> prev_states(tis.size(), Eigen::Vector3d::Zero());
   double prev_t = 0;
   auto true_force = [&](double t, const Eigen::Vector3d& base) {
     const double contact = smoothstep01(base.z() / 0.3);
@@ -313,8 +333,9 @@ Session simulate(const SessionOptions& o) {
       applied += a_ctrl * (desired - applied);
     }
     truth = true_force(t, applied);
-    if (step == 0) tissue = truth;
-    else tissue += a_tis * (truth - tissue);
+    if (step == 0) tis.reset(truth);
+    else tis.step(h, truth);
+    tissue = tis.reference();
 
     // Frames between the previous and this step.
     while (next_frame < plan.frames.size() && plan.frames[next_frame].t_s <= t) {
@@ -324,6 +345,11 @@ Session simulate(const SessionOptions& o) {
       ft.t_ns = o.t0_ns + std::llround(fr.t_s * 1e9);
       ft.force = prev_truth + w * (truth - prev_truth);
       ft.tissue = prev_tissue + w * (tissue - prev_tissue);
+      if (per_pixel) {
+        ft.lag_states.resize(tis.size());
+        for (size_t k = 0; k < tis.size(); ++k)
+          ft.lag_states[k] = prev_states[k] + w * (tis.states()[k] - prev_states[k]);
+      }
       ft.setpoint = prev_desired + w * (desired - prev_desired);
       ft.setpoint_index = fr.setpoint;
       ft.label = fr.label;
@@ -347,6 +373,7 @@ Session simulate(const SessionOptions& o) {
     prev_truth = truth;
     prev_tissue = tissue;
     prev_desired = desired;
+    if (per_pixel) prev_states = tis.states();
   }
   if (next_frame != s.frames.size()) bad("internal: frames beyond the session end");
 
@@ -398,7 +425,7 @@ Session simulate(const SessionOptions& o) {
       }
     }
     ft.pose = pose;
-    ft.light_gain = light.at(t);
+    ft.light_gain = light.at(t) * S.exposure_gain;
     ft.noise_seed = gc();
     prev_frame_t = t;
   }
@@ -411,8 +438,9 @@ cv::Mat render_frame(const Renderer& renderer, const Session& s, size_t i, const
   RenderOptions ro;
   ro.noise = o.camera_noise;
   ro.pulse = o.pulse;
-  return renderer.render(ft.tissue, ft.pose, static_cast<double>(ft.t_ns - o.t0_ns) * 1e-9,
-                         ft.light_gain, rng, ro);
+  const double t_s = static_cast<double>(ft.t_ns - o.t0_ns) * 1e-9;
+  if (!ft.lag_states.empty()) return renderer.render(ft.lag_states, ft.pose, t_s, ft.light_gain, rng, ro);
+  return renderer.render(ft.tissue, ft.pose, t_s, ft.light_gain, rng, ro);
 }
 
 void write_import_dir(const SessionOptions& o, const fs::path& dir, const Progress& progress,
@@ -535,6 +563,26 @@ void write_import_dir(const SessionOptions& o, const fs::path& dir, const Progre
           {"shear_x_scale_n", S.shear_x_scale_n},
           {"shear_y_scale_n", S.shear_y_scale_n},
       };
+      if (!S.family.empty()) {
+        const Dynamics& d = S.dynamics;
+        m["family"] = S.family;
+        m["family_held_back"] = family_info(S.family).held_back;
+        m["truth"]["dynamics"] = {
+            {"elements_tau_s", d.elements},        {"reference_element_tau_s", S.tau_s},
+            {"tau_distal_s", d.tau_distal_s},      {"tau_middle_s", d.tau_middle_s},
+            {"tau_skin_s", d.tau_skin_s},          {"tau_proximal_s", d.tau_proximal_s},
+            {"tau_spread", d.tau_spread},          {"slow_patch_share", d.slow_patch_share},
+            {"slow_patch_factor", d.slow_patch_factor}, {"unload_ratio", d.unload_ratio},
+            {"level_slope_per_n", d.level_slope_per_n}, {"level_ref_n", d.level_ref_n},
+            {"slow_weight", d.slow_weight},        {"slow_tau_s", d.slow_tau_s}};
+        m["truth"]["appearance"] = {
+            {"lunula_visible", S.lunula_visible},   {"free_edge_visible", S.free_edge_visible},
+            {"nail_contrast", S.nail_contrast},     {"nail_rgb", S.nail_rgb},
+            {"texture_gain", S.texture_gain},       {"axis_offset_frac", S.axis_offset_frac},
+            {"tip_margin_frac", S.tip_margin_frac}, {"light_tilt", S.light_tilt},
+            {"light_azimuth_deg", S.light_azimuth_deg}, {"exposure_gain", S.exposure_gain},
+            {"noise_gain", S.noise_gain},           {"defocus_px", S.defocus_px}};
+      }
       write_text(tmp / "meta.json", m.dump(2) + "\n");
     }
 

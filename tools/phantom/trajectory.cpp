@@ -95,7 +95,60 @@ void check(const TrajectoryOptions& o) {
   if (!(o.lead_in_s >= 0 && o.tail_s >= 0)) bad("lead-in and tail must be >= 0 s");
 }
 
+// A band-limited signal in (-1, 1): four sinusoids with log-uniform frequencies in
+// [lo, hi], amplitudes falling as 1/sqrt(f), softly bounded by tanh.
+struct Band {
+  std::array<double, 4> amp{}, freq{}, phase{};
+  double scale = 1;
+  Band(std::mt19937_64& g, double lo, double hi) {
+    double ss = 0;
+    for (size_t j = 0; j < 4; ++j) {
+      freq[j] = std::exp(detail::uniform(g, std::log(lo), std::log(hi)));
+      amp[j] = detail::uniform(g, 0.6, 1.0) / std::sqrt(freq[j]);
+      phase[j] = detail::uniform(g, 0, 2 * kPi);
+      ss += amp[j] * amp[j] / 2;
+    }
+    scale = 1.0 / (1.3 * std::sqrt(ss));
+  }
+  double at(double t) const {
+    double v = 0;
+    for (size_t j = 0; j < 4; ++j) v += amp[j] * std::sin(2 * kPi * freq[j] * t + phase[j]);
+    return std::tanh(v * scale);
+  }
+};
+
 }  // namespace
+
+Schedule smooth_schedule(const TrajectoryOptions& o, uint64_t seed) {
+  check(o);
+  if (!(o.duration_s >= 2 && o.duration_s <= 3600))
+    throw nf::Error("phantom: --duration must be within [2, 3600] s, got " + std::to_string(o.duration_s));
+  if (!(o.f_lo_hz > 0 && o.f_hi_hz > o.f_lo_hz && o.f_hi_hz <= 20))
+    throw nf::Error("phantom: smooth band must satisfy 0 < f_lo < f_hi <= 20 Hz");
+  std::mt19937_64 g(detail::derive_seed(seed, 0x5300ULL));
+  const Band bz(g, o.f_lo_hz, o.f_hi_hz), bx(g, o.f_lo_hz, o.f_hi_hz), by(g, o.f_lo_hz, o.f_hi_hz);
+  const double range = o.fz_max - o.fz_min;
+  const double fz_lo = o.fz_min + 0.08 * range, fz_hi = o.fz_min + 0.80 * range;
+  const double fade = 1.0;  // contact made and released over 1 s
+  const double t0 = o.lead_in_s, t1 = t0 + o.duration_s, end = t1 + o.tail_s;
+  std::vector<Schedule::Knot> knots;
+  const double dt = 0.01;
+  const auto n = static_cast<int64_t>(std::ceil((t1 - t0) / dt));
+  knots.push_back({0.0, Eigen::Vector3d::Zero()});
+  for (int64_t i = 0; i <= n; ++i) {
+    const double t = std::min(t1, t0 + static_cast<double>(i) * dt), u = t - t0;
+    const double env = std::min({1.0, u / fade, (t1 - t) / fade});
+    const double e = env * env * (3 - 2 * env);
+    const double fz = e * (fz_lo + (fz_hi - fz_lo) * (0.5 + 0.5 * bz.at(u)));
+    const double lim = 0.9 * shear_limit(fz, o);
+    Eigen::Vector3d f(0.8 * lim * bx.at(u), 0.8 * lim * by.at(u), fz);
+    const double fs = std::hypot(f.x(), f.y());
+    if (fs > lim && fs > 0) f.head<2>() *= lim / fs;
+    knots.push_back({t, f});
+  }
+  knots.push_back({end, Eigen::Vector3d::Zero()});
+  return Schedule(std::move(knots), {}, {});
+}
 
 bool inside_cone(const Eigen::Vector3d& f, const TrajectoryOptions& o, double tol) {
   if (f.z() < o.fz_min - tol || f.z() > o.fz_max + tol) return false;
@@ -104,6 +157,7 @@ bool inside_cone(const Eigen::Vector3d& f, const TrajectoryOptions& o, double to
 
 SetpointPlan plan_setpoints(const TrajectoryOptions& o, uint64_t seed) {
   check(o);
+  if (o.kind == TrajectoryKind::Smooth) return {};  // no setpoints: smooth_schedule
   std::mt19937_64 g(detail::derive_seed(seed, 0x7a0ULL));
   SetpointPlan plan;
   if (o.kind == TrajectoryKind::Random) {
@@ -149,6 +203,7 @@ std::string to_string(TrajectoryKind k) {
     case TrajectoryKind::Cartesian: return "cartesian";
     case TrajectoryKind::Cylindrical: return "cylindrical";
     case TrajectoryKind::Random: return "random";
+    case TrajectoryKind::Smooth: return "smooth";
   }
   return "?";
 }
