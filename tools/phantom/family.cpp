@@ -156,7 +156,7 @@ const std::vector<Entry>& table() {
         false},
        Kind::Webcam},
       {{"mixed",
-        "HELD BACK: every axis at once (dynamics with a slow term half the time, contrast, skin tone, "
+        "every axis at once (dynamics with a slow term half the time, contrast, skin tone, "
         "texture, free edge/lunula, geometry, webcam); report on it, never choose on it",
         true},
        Kind::Mixed},

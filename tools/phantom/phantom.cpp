@@ -1,6 +1,6 @@
-// Over 500 lines on purpose: one renderer (subject drawing, tissue colour model, lighting,
-// noise) whose parts share the subject's private geometry; the force-model issue replaces
-// it with a family-based population and splits it then.
+// Over 500 lines on purpose: one renderer (subject drawing, tissue colour model, per-pixel
+// lag assignment, lighting, noise) whose parts share the subject's private geometry. The
+// population families are in family.cpp, the tissue dynamics in tissue.cpp.
 // Subject generation and rendering of the phantom finger.
 #include "tools/phantom/phantom.h"
 
@@ -624,7 +624,7 @@ cv::Mat Renderer::render(const Eigen::Vector3d& tissue_force_n, const Pose& pose
   return m.finish(dg, pose, t_s, light_gain, noise_seed, opt);
 }
 
-cv::Mat Renderer::render(const std::vector<Eigen::Vector3d>& states, const Pose& pose, double t_s,
+cv::Mat Renderer::render_lagged(const std::vector<Eigen::Vector3d>& states, const Pose& pose, double t_s,
                          double light_gain, std::mt19937_64& rng, const RenderOptions& opt) const {
   const Impl& m = *impl_;
   const Subject& S = m.subject;

@@ -151,7 +151,8 @@ Subject make_family_subject(const std::string& family, int index, uint64_t seed 
 // lag with slow_tau_s mixed in: state = (1 - w) fast + w slow. Each step is exact for the
 // input held over it (exponential decay with the τ at the step start).
 // For the daemon's sim rig: TissueState t(subject); per time, t.advance(t_ns, force);
-// renderer.render(t.states(), ...).
+// renderer.render_lagged(t.states(), ...). A classic subject has one element: render_lagged
+// then draws exactly what render(t.reference(), ...) draws.
 class TissueState {
  public:
   explicit TissueState(const Subject& subject);
@@ -163,7 +164,7 @@ class TissueState {
   // To host time t_ns in steps of at most 1 ms with `force` over the interval; the first
   // call resets the state to `force`. Earlier times than the last are ignored.
   void advance(int64_t t_ns, const Eigen::Vector3d& force);
-  // The element states (K), the argument of Renderer::render(states, ...).
+  // The element states (K), the argument of Renderer::render_lagged(states, ...).
   const std::vector<Eigen::Vector3d>& states() const { return out_; }
   // The element whose τ is nearest Subject::tau_s (the classic single state).
   const Eigen::Vector3d& reference() const { return out_[ref_]; }
@@ -229,8 +230,9 @@ class Renderer {
   // The same with one state per lag element (TissueState::states(), size lag_elements()):
   // every pixel's coloration follows its own mix of the element states. With all states
   // equal it draws what render(state) draws (up to float rounding).
-  cv::Mat render(const std::vector<Eigen::Vector3d>& element_states, const Pose& pose, double t_s,
-                 double light_gain, std::mt19937_64& rng, const RenderOptions& opt = {}) const;
+  cv::Mat render_lagged(const std::vector<Eigen::Vector3d>& element_states, const Pose& pose,
+                        double t_s, double light_gain, std::mt19937_64& rng,
+                        const RenderOptions& opt = {}) const;
   size_t lag_elements() const;
   // The loading τ of each pixel [s] at the identity pose (CV_32F, 0 off the finger).
   cv::Mat tau_map() const;

@@ -1,5 +1,5 @@
-// Over 500 lines for now: the session simulator and the import-dir writer it feeds; the
-// force-model issue's phantom population splits the trajectory, tissue and writer apart.
+// Over 500 lines for now: the session simulator and the import-dir writer it feeds
+// (trajectories are in trajectory.cpp, the tissue dynamics in tissue.cpp).
 // Session simulation (forces, tissue state, poses, lighting) and the import-dir writer.
 #include <algorithm>
 #include <atomic>
@@ -439,7 +439,7 @@ cv::Mat render_frame(const Renderer& renderer, const Session& s, size_t i, const
   ro.noise = o.camera_noise;
   ro.pulse = o.pulse;
   const double t_s = static_cast<double>(ft.t_ns - o.t0_ns) * 1e-9;
-  if (!ft.lag_states.empty()) return renderer.render(ft.lag_states, ft.pose, t_s, ft.light_gain, rng, ro);
+  if (!ft.lag_states.empty()) return renderer.render_lagged(ft.lag_states, ft.pose, t_s, ft.light_gain, rng, ro);
   return renderer.render(ft.tissue, ft.pose, t_s, ft.light_gain, rng, ro);
 }
 

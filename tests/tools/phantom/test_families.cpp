@@ -65,7 +65,7 @@ cv::Mat clean(const Renderer& r, const Vector3d& f) {
 }
 cv::Mat clean(const Renderer& r, const std::vector<Vector3d>& states) {
   std::mt19937_64 rng(1);
-  return r.render(states, {}, 0.0, 1.0, rng, kClean);
+  return r.render_lagged(states, {}, 0.0, 1.0, rng, kClean);
 }
 
 double mean_in(const cv::Mat& rgb, const cv::Mat& mask, int c = 1) {
@@ -292,6 +292,10 @@ TEST(PhantomTissue, EqualStatesRenderTheClassicImage) {
   const Vector3d f(0.7, -1.2, 4.0);
   const std::vector<Vector3d> states(r.lag_elements(), f);
   EXPECT_LE(cv::norm(clean(r, f), clean(r, states), cv::NORM_INF), 1.0);
+  // A classic subject has one element: render_lagged is render, exactly.
+  const Renderer rc(make_subject(3, 0), {160, 120});
+  ASSERT_EQ(rc.lag_elements(), 1u);
+  EXPECT_EQ(cv::norm(clean(rc, f), clean(rc, std::vector<Vector3d>{f}), cv::NORM_INF), 0.0);
   EXPECT_THROW(clean(r, std::vector<Vector3d>(2, f)), nf::Error);
   // Different states: a different image.
   std::vector<Vector3d> mixed = states;
@@ -445,6 +449,26 @@ TEST(PhantomAppearance, GeometryAndWebcam) {
   EXPECT_LT(edge(w0), 0.92 * edge(plain));  // defocus_px >= 0.5 at 160x120
 }
 
+TEST(PhantomAppearance, EveryFamilyDrawsAWholeFingerInView) {
+  for (const auto& fam : families())
+    for (int i = 0; i < 4; ++i) {
+      const Subject s = make_family_subject(fam.name, i, 0);
+      const cv::Size size = s.camera_size.width > 0 ? s.camera_size : cv::Size(320, 240);
+      const Renderer r(s, size);
+      const cv::Mat labels = r.region_map();
+      const double px = size.area() / 76800.0;  // pixels per 320x240 pixel
+      for (Region reg : {Region::NailDistal, Region::NailMiddle, Region::Skin})
+        EXPECT_GT(cv::countNonZero(labels == static_cast<int>(reg)), 40 * px) << fam.name << " " << i;
+      EXPECT_EQ(cv::countNonZero(labels.row(0) != 0), 0) << fam.name << " " << i;  // tip in view
+      EXPECT_GT(cv::countNonZero(labels.row(size.height - 1) != 0), 0) << fam.name << " " << i;
+      // Skin is skin-coloured (R > G > B) and not clipped.
+      const cv::Scalar m = cv::mean(clean(r, Vector3d::Zero()), region(r, Region::Skin, 1));
+      EXPECT_GT(m[0], m[1]) << fam.name << " " << i;
+      EXPECT_GT(m[1], m[2]) << fam.name << " " << i;
+      EXPECT_LT(m[0], 250) << fam.name << " " << i;
+    }
+}
+
 // ------------------------------------------------------------------------------ sessions
 
 TEST(PhantomFamilySession, SmoothGraspTrajectory) {
@@ -507,7 +531,10 @@ TEST(PhantomFamilySession, FamilySessionsCarryLagStatesAndAreDeterministic) {
     spread = std::max(spread, (f.lag_states.front() - f.lag_states.back()).norm());
   }
   EXPECT_GT(spread, 0.1);
-  EXPECT_FALSE(s.forces.empty());
+  // The 500 Hz force history covers the session in hold-end mode too.
+  ASSERT_GT(s.forces.size(), 1000u);
+  for (size_t i = 1; i < s.forces.size(); ++i) ASSERT_EQ(s.forces[i].t_ns - s.forces[i - 1].t_ns, 2'000'000);
+  EXPECT_GE(s.forces.back().t_ns, s.frames.back().t_ns);
   o.frames = FrameMode::All;
   o.trajectory.points = 3;
   const Session all = simulate(o);
