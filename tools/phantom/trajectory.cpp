@@ -1,6 +1,7 @@
 // Friction-cone calibration trajectories (002 §2) and the desired-force schedule.
 #include <algorithm>
 #include <cmath>
+#include <string>
 
 #include "common/error.h"
 #include "tools/phantom/phantom.h"
@@ -124,7 +125,8 @@ Schedule smooth_schedule(const TrajectoryOptions& o, uint64_t seed) {
   if (!(o.duration_s >= 2 && o.duration_s <= 3600))
     throw nf::Error("phantom: --duration must be within [2, 3600] s, got " + std::to_string(o.duration_s));
   if (!(o.f_lo_hz > 0 && o.f_hi_hz > o.f_lo_hz && o.f_hi_hz <= 20))
-    throw nf::Error("phantom: smooth band must satisfy 0 < f_lo < f_hi <= 20 Hz");
+    throw nf::Error("phantom: --band " + std::to_string(o.f_lo_hz) + ":" + std::to_string(o.f_hi_hz) +
+                    " Hz, expected 0 < LO < HI <= 20 Hz");
   std::mt19937_64 g(detail::derive_seed(seed, 0x5300ULL));
   const Band bz(g, o.f_lo_hz, o.f_hi_hz), bx(g, o.f_lo_hz, o.f_hi_hz), by(g, o.f_lo_hz, o.f_hi_hz);
   const double range = o.fz_max - o.fz_min;
