@@ -12,6 +12,15 @@ namespace nf::sim {
 RigSettings parse_rig_settings(const toml::table& t) {
   Settings s(t, "sim");
   RigSettings r;
+  r.family = s.string("family", "");
+  if (r.family == "classic") r.family.clear();
+  if (!r.family.empty()) {
+    try {
+      (void)phantom::family_info(r.family);
+    } catch (const Error& e) {
+      s.refuse("family", e.what());
+    }
+  }
   r.subject = int(s.integer("subject", r.subject, 0, 10000));
   r.population_seed = uint64_t(s.integer("population_seed", 0, 0, INT64_MAX));
   r.seed = uint64_t(s.integer("seed", 1, 0, INT64_MAX));
@@ -25,6 +34,8 @@ RigSettings parse_rig_settings(const toml::table& t) {
   r.mu = s.number("mu", r.mu, 0, 3);
   if (!(r.mu > 0)) s.refuse("mu", "0 < mu <= 3 (the scripted setpoints need a friction cone)");
   r.tau_s = s.number("tau_s", r.tau_s, -1, 10);
+  if (r.tau_s >= 0 && !r.family.empty())
+    s.refuse("tau_s", "unset (-1) with a family: its subjects have per-pixel lags; tau_s overrides the classic one");
   r.pose_wander_deg = s.number("pose_wander_deg", r.pose_wander_deg, 0, 10);
   r.camera_noise = s.boolean("camera_noise", r.camera_noise);
   s.finish();
@@ -52,9 +63,16 @@ Eigen::Vector3d ScriptedProfile::at(int64_t t_ns) const {
   return schedule_.at(t_s);
 }
 
+namespace {
+phantom::Subject rig_subject(const RigSettings& s) {
+  phantom::Subject sub = phantom::make_family_subject(s.family, s.subject, s.population_seed);
+  if (s.tau_s >= 0) sub.tau_s = s.tau_s;  // classic only (parse_rig_settings)
+  return sub;
+}
+}  // namespace
+
 SimRig::SimRig(const RigSettings& s, std::shared_ptr<const ContactForce> source)
-    : s_(s), source_(std::move(source)), subject_(phantom::make_subject(s.subject, s.population_seed)),
-      tau_s_(s.tau_s >= 0 ? s.tau_s : subject_.tau_s) {
+    : s_(s), source_(std::move(source)), subject_(rig_subject(s)), tau_s_(subject_.tau_s), state_(subject_) {
   if (!source_) throw Error("SimRig: no contact force source");
 }
 
@@ -69,23 +87,22 @@ Eigen::Vector3d SimRig::tissue() const {
 }
 
 void SimRig::render(int64_t t_ns, cv::Mat& image) {
-  // Tissue: first-order lag of the contact force (001 §VIII), integrated exactly per
-  // 1 ms step with the force held over the step.
-  Eigen::Vector3d x;
+  // Tissue: the lag elements of the subject (001 §VIII; phantom::TissueState), integrated
+  // exactly per 1 ms step with the force at the step's end held over it.
+  std::vector<Eigen::Vector3d> states;
   {
     std::lock_guard lock(mu_);
     if (tissue_t_ns_ == INT64_MIN) {
-      tissue_ = source_->at(t_ns);
+      state_.advance(t_ns, source_->at(t_ns));
       tissue_t_ns_ = t_ns;
     }
     constexpr int64_t kStep_ns = 1'000'000;
     while (tissue_t_ns_ < t_ns) {
-      const int64_t dt = std::min(kStep_ns, t_ns - tissue_t_ns_);
-      tissue_t_ns_ += dt;
-      const double a = tau_s_ > 0 ? 1.0 - std::exp(-double(dt) * 1e-9 / tau_s_) : 1.0;
-      tissue_ += a * (source_->at(tissue_t_ns_) - tissue_);
+      tissue_t_ns_ += std::min(kStep_ns, t_ns - tissue_t_ns_);
+      state_.advance(tissue_t_ns_, source_->at(tissue_t_ns_));
     }
-    x = tissue_;
+    states = state_.states();
+    tissue_ = state_.reference();
   }
   const cv::Size size(image.cols, image.rows);
   if (!renderer_ || renderer_->size() != size) renderer_ = std::make_unique<phantom::Renderer>(subject_, size);
@@ -96,7 +113,9 @@ void SimRig::render(int64_t t_ns, cv::Mat& image) {
   std::mt19937_64 rng(s_.seed * 0x9E3779B97F4A7C15ull + uint64_t(t_ns));
   phantom::RenderOptions opt;
   opt.noise = s_.camera_noise;
-  const cv::Mat rgb = renderer_->render(x, pose, t_s, 1.0, rng, opt);
+  // One element (the classic family): the classic call, so its frames stay as they were.
+  const cv::Mat rgb = states.size() == 1 ? renderer_->render(states[0], pose, t_s, 1.0, rng, opt)
+                                         : renderer_->render_lagged(states, pose, t_s, 1.0, rng, opt);
   if (image.channels() == 3) {
     rgb.copyTo(image);
   } else {

@@ -7,13 +7,16 @@
 //   SimRig::at     the sim force sensor's truth (drivers/force/sim_sensor.h ForceTruth):
 //                  the contact force; the sensor adds its own noise, bias and dropouts.
 //   SimRig::render the sim camera's renderer (drivers/camera CameraDeps::renderer): the
-//                  phantom finger (tools/phantom) in the coloration state of the tissue,
-//                  a first-order lag of the contact force with the subject's tau.
+//                  phantom finger (tools/phantom) in the coloration state of the tissue:
+//                  phantom::TissueState, a first-order lag of the contact force with the
+//                  subject's tau for the classic family, per-pixel lags for the others
+//                  ([sim] family, docs/phantom.md "Population families").
 // Everything is a function of time and seeds: the same times give the same frames.
 #include <cstdint>
 #include <memory>
 #include <mutex>
 #include <random>
+#include <string>
 
 #include <Eigen/Core>
 #include <opencv2/core.hpp>
@@ -25,7 +28,8 @@
 namespace nf::sim {
 
 struct RigSettings {
-  int subject = 0;               // phantom subject index
+  std::string family;            // phantom family ("" or "classic": the original population)
+  int subject = 0;               // phantom subject index (of the family)
   uint64_t population_seed = 0;  // phantom population seed
   uint64_t seed = 1;             // script, pose wander and camera noise
   int setpoints = 40;            // setpoints in one pass of the script (then it repeats)
@@ -35,7 +39,7 @@ struct RigSettings {
   double fz_max_n = 8;           // friction cone: 0 <= fz <= fz_max,  Unit: [N]
   double fs_max_n = 3;           //   |fs| <= min(mu fz, fs_max).       Unit: [N]
   double mu = 0.8;
-  double tau_s = -1;             // coloration lag; < 0: the subject's own. Unit: [s]
+  double tau_s = -1;             // coloration lag; < 0: the subject's own (classic only). Unit: [s]
   double pose_wander_deg = 1.0;  // slow in-plane rotation amplitude. Unit: [deg]
   bool camera_noise = true;
 };
@@ -85,7 +89,8 @@ class SimRig final : public force::ForceTruth {
   double tau_s_;
   std::unique_ptr<phantom::Renderer> renderer_;
   mutable std::mutex mu_;          // guards tissue_ for tissue() readers
-  Eigen::Vector3d tissue_{0, 0, 0};
+  phantom::TissueState state_;     // the tissue's lag elements (guarded by mu_)
+  Eigen::Vector3d tissue_{0, 0, 0};  // the reference element, for tissue()
   int64_t tissue_t_ns_ = INT64_MIN;
   uint64_t frames_ = 0;
 };

@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 
 #include <atomic>
+#include <cmath>
 #include <thread>
 
 #include <toml++/toml.h>
@@ -12,6 +13,7 @@
 #include "daemon/runtime/config.h"
 #include "daemon/sim/plant_contact.h"
 #include "daemon/sim/rig_world.h"
+#include "daemon/sim/sim_rig.h"
 
 namespace nf::sim {
 namespace {
@@ -96,6 +98,48 @@ TEST(RigWorldKind, ChecksTheSimTableNamingTheKey) {
   const std::unique_ptr<drivers::SimWorld> w = k.make(toml::parse("subject = 3\n"), 0);
   EXPECT_EQ(w->subject(), "P03");
   EXPECT_NE(w->describe().find("subject P03"), std::string::npos) << w->describe();
+}
+
+// The classic rig's tissue is the first-order lag it always was: after a step the reference
+// state follows 1 − e^(−t/τ) with the subject's τ (or sim.tau_s). The force is taken at the
+// end of each 1 ms step, so the step at 1 s already acts over the millisecond before it.
+TEST(SimRig, TheClassicTissueIsTheSubjectsFirstOrderLag) {
+  struct Step final : ContactForce {
+    Eigen::Vector3d at(int64_t t) const override { return t >= 1'000'000'000 ? Eigen::Vector3d(0, 0, 4) : Eigen::Vector3d::Zero(); }
+  };
+  RigSettings s;
+  s.camera_noise = false;
+  s.tau_s = 0.2;
+  SimRig rig(s, std::make_shared<Step>());
+  cv::Mat img(60, 80, CV_8UC3);
+  rig.render(999'000'000, img);
+  for (int64_t dt_ms : {10, 50, 200, 400}) {
+    rig.render(1'000'000'000 + dt_ms * 1'000'000, img);
+    EXPECT_NEAR(rig.tissue()[2], 4 * (1 - std::exp(-double(dt_ms + 1) * 1e-3 / 0.2)), 1e-9) << dt_ms;
+  }
+}
+
+// [sim] family draws the rig's finger from a phantom family (per-pixel lags); a family
+// with sim.tau_s, or an unknown family, is refused naming the key.
+TEST(RigWorldKind, AFamilyIsChosenByConfigurationAndRefusedWhenUnknown) {
+  const drivers::SimWorldKind k = rig_world_kind();
+  const std::unique_ptr<drivers::SimWorld> classic = k.make(toml::parse("subject = 1\ncamera_noise = false\n"), 0);
+  const std::unique_ptr<drivers::SimWorld> regional =
+      k.make(toml::parse("family = \"regional-tau\"\nsubject = 1\ncamera_noise = false\n"), 0);
+  cv::Mat a(120, 160, CV_8UC3), b(120, 160, CV_8UC3);
+  classic->render(3'000'000'000, a);
+  regional->render(3'000'000'000, b);
+  EXPECT_GT(cv::norm(a, b, cv::NORM_L1), 1000.0);  // another finger
+  for (const char* bad : {"family = \"no-such\"\n", "family = \"regional-tau\"\ntau_s = 0.2\n"}) {
+    try {
+      k.check(toml::parse(bad));
+      ADD_FAILURE() << bad << " was accepted";
+    } catch (const Error& e) {
+      EXPECT_NE(std::string(e.what()).find(std::string(bad).find("tau_s") != std::string::npos ? "sim.tau_s" : "sim.family"),
+                std::string::npos)
+          << e.what();
+    }
+  }
 }
 
 // The runtime knows the sim rig only as the world kind its composition root hands it: the
