@@ -3,8 +3,11 @@
 #include "daemon/cli/atlas_commands.h"
 
 #include <algorithm>
+#include <array>
+#include <map>
 #include <atomic>
 #include <chrono>
+#include <cctype>
 #include <cmath>
 #include <cstdio>
 #include <limits>
@@ -70,7 +73,50 @@ struct Prepared {
   std::vector<cv::Mat> canvases;
   size_t total = 0, unlabelled = 0, unregistered = 0;
   std::vector<std::string> problems;  // the first registration failures
+  // Issue 18: how the session was registered.
+  NailSource nail_source = NailSource::none;
+  NailPrior nail_prior;                              // the reference's nail in finger units (edges only)
+  std::vector<std::string> rejected_references;      // reference candidates not taken, with why
+  std::array<size_t, kRegistrationPaths> paths{};    // registered frames per path
+  std::map<std::string, size_t> unregistered_why;    // unregistered frames per reason
+  double registered_share() const {
+    const size_t labelled = total - unlabelled;
+    return labelled ? double(frames.size()) / double(labelled) : 0.0;
+  }
+  nlohmann::json registration_json() const {
+    nlohmann::json j = {{"labelled", total - unlabelled},
+                        {"registered", frames.size()},
+                        {"registered_share", registered_share()},
+                        {"unregistered", unregistered},
+                        {"nail", to_string(nail_source)},
+                        {"reference_frame", reference},
+                        {"rejected_references", rejected_references}};
+    for (int k = 1; k < kRegistrationPaths; ++k) j[to_string(RegistrationPath(k))] = paths[size_t(k)];
+    j["unregistered_reasons"] = unregistered_why;
+    return j;
+  }
 };
+
+// A failure without its figures, to count frames by reason:
+// "view: finger covers 2.1 % of the image (need 5 %)" -> "view: finger covers N.N % of the image".
+std::string reason_kind(const std::string& failure) {
+  std::string r;
+  for (char ch : failure.substr(0, failure.find(" ("))) {
+    if (std::isdigit(static_cast<unsigned char>(ch))) {
+      if (r.empty() || r.back() != 'N') r += 'N';
+    } else {
+      r += ch;
+    }
+  }
+  return r;
+}
+
+std::string path_counts(const Prepared& p) {
+  std::string s;
+  for (int k = 1; k < kRegistrationPaths; ++k)
+    s += std::string(k > 1 ? ", " : "") + to_string(RegistrationPath(k)) + " " + std::to_string(p.paths[size_t(k)]);
+  return s;
+}
 
 Prepared prepare(const std::string& path, const RegistrationConfig& config, const Common& c) {
   Prepared p;
@@ -102,34 +148,51 @@ Prepared prepare(const std::string& path, const RegistrationConfig& config, cons
   if (p.subject.empty()) p.subject = s.subject();
   if (p.subject.empty()) p.subject = std::filesystem::path(path).stem().string();
 
-  // The zero-force reference image (000 §III-A).
+  // The zero-force reference image (000 §III-A): candidates least force first; a weak one
+  // (no nail boundary) gives way to the next (issue 18).
+  std::vector<size_t> candidates;
   if (c.reference == "auto") {
-    double least = std::numeric_limits<double>::infinity();
     for (size_t i = 0; i < s.frame_count(); ++i)
-      if (force[i] && force[i]->norm() < least) least = force[i]->norm(), p.reference = int64_t(i);
-    if (p.reference < 0)
+      if (force[i]) candidates.push_back(i);
+    if (candidates.empty())
       throw Error(path +
                   ": no frame has force coverage, so no zero-force reference can be chosen (give --reference FRAME)");
-    p.reference_force_n = least;
+    std::stable_sort(candidates.begin(), candidates.end(),
+                     [&](size_t a, size_t b) { return force[a]->norm() < force[b]->norm(); });
+    // Frames at rest only (|f| < 0.5 N, 000's zero), unless none is.
+    size_t rest = 0;
+    while (rest < candidates.size() && force[candidates[rest]]->norm() < 0.5) ++rest;
+    if (rest > 0) candidates.resize(rest);
   } else {
+    int64_t f = -1;
     try {
       size_t used = 0;
-      p.reference = std::stoll(c.reference, &used);
+      f = std::stoll(c.reference, &used);
       if (used != c.reference.size()) throw std::invalid_argument("trailing");
     } catch (const std::exception&) {
       throw Error("--reference '" + c.reference + "': expected auto or a frame number");
     }
-    if (p.reference < 0 || p.reference >= int64_t(s.frame_count()))
+    if (f < 0 || f >= int64_t(s.frame_count()))
       throw Error(path + ": --reference " + c.reference + " is not a frame (0.." + std::to_string(s.frame_count() - 1) +
                   ")");
-    p.reference_force_n = force[size_t(p.reference)] ? force[size_t(p.reference)]->norm() : NAN;
+    candidates = {size_t(f)};
   }
-  std::unique_ptr<SubjectRegistration> sr;
-  try {
-    sr = std::make_unique<SubjectRegistration>(s.frames->read(size_t(p.reference)), config);
-  } catch (const Error& e) {
-    throw Error(path + ": reference frame " + std::to_string(p.reference) + ": " + e.what());
+  ChosenReference chosen = choose_reference([&](size_t k) { return s.frames->read(candidates[k]); },
+                                            candidates.size(), config);
+  for (const auto& [k, why] : chosen.rejected)
+    p.rejected_references.push_back("frame " + std::to_string(candidates[k]) + ": " + why);
+  if (!chosen.registration) {
+    std::string why = chosen.rejected.empty() ? "no candidate" : chosen.rejected.front().second;
+    throw Error(path + ": no usable reference frame among " + std::to_string(candidates.size()) +
+                " at rest (" + std::to_string(chosen.rejected.size()) + " tried; frame " +
+                std::to_string(candidates[chosen.rejected.empty() ? 0 : chosen.rejected.front().first]) + ": " + why +
+                ")");
   }
+  p.reference = int64_t(candidates[chosen.index]);
+  p.reference_force_n = force[size_t(p.reference)] ? force[size_t(p.reference)]->norm() : NAN;
+  std::unique_ptr<SubjectRegistration> sr = std::move(chosen.registration);
+  p.nail_source = sr->warp().nail.source;
+  if (p.nail_source == NailSource::edges) p.nail_prior = prior_of(sr->warp().nail, sr->reference().pose);
   p.reference_canvas = sr->reference_canvas();
 
   std::vector<size_t> pending;
@@ -142,6 +205,7 @@ Prepared prepare(const std::string& path, const RegistrationConfig& config, cons
   }
   std::vector<cv::Mat> canvas(pending.size());
   std::vector<std::string> failure(pending.size());
+  std::vector<RegistrationPath> path_of(pending.size(), RegistrationPath::none);
   TerminalProgress bar("registering", !c.quiet);
   std::atomic<size_t> next{0}, done{0};
   std::mutex mu;
@@ -152,6 +216,7 @@ Prepared prepare(const std::string& path, const RegistrationConfig& config, cons
       for (size_t k = next++; k < pending.size(); k = next++) {
         const FrameRegistration r = sr->register_frame(s.frames->read(pending[k]), canvas[k], scratch);
         if (!r.ok) failure[k] = r.failure, canvas[k].release();
+        path_of[k] = r.ok ? r.intrafinger.path : RegistrationPath::none;
         const size_t d = ++done;
         std::lock_guard lock(mu);
         bar(d, pending.size());
@@ -171,9 +236,11 @@ Prepared prepare(const std::string& path, const RegistrationConfig& config, cons
   for (size_t k = 0; k < pending.size(); ++k) {
     if (canvas[k].empty()) {
       ++p.unregistered;
+      ++p.unregistered_why[reason_kind(failure[k])];
       if (p.problems.size() < 5) p.problems.push_back("frame " + std::to_string(pending[k]) + ": " + failure[k]);
       continue;
     }
+    ++p.paths[size_t(path_of[k])];
     p.frames.push_back(int64_t(pending[k]));
     p.labels.push_back(label[pending[k]]);
     p.canvases.push_back(std::move(canvas[k]));
@@ -183,6 +250,9 @@ Prepared prepare(const std::string& path, const RegistrationConfig& config, cons
                  "%s: subject %s, %zu frames, %zu labelled (%s), %zu registered, reference frame %lld (%.2f N)\n",
                  path.c_str(), p.subject.c_str(), p.total, p.total - p.unlabelled, p.label_source.c_str(),
                  p.frames.size(), static_cast<long long>(p.reference), p.reference_force_n);
+    std::fprintf(stderr, "  registered %.1f%% of labelled frames (%s); nail from %s\n", 100 * p.registered_share(),
+                 path_counts(p).c_str(), to_string(p.nail_source));
+    for (const auto& m : p.rejected_references) std::fprintf(stderr, "  reference not taken: %s\n", m.c_str());
     for (const auto& m : p.problems) std::fprintf(stderr, "  not registered: %s\n", m.c_str());
   }
   return p;
@@ -282,6 +352,7 @@ struct AtlasCommands::Impl {
   bool no_gain = false, no_mirror = false, no_hierarchical = false;
   double variance_fraction = 0.999, sb_fraction = 0.99, shrinkage = 0.3;
   int max_pcs = 0;
+  int min_per_class = 2;
 
   // classify
   std::string atlas_path, hierarchical = "subject", predictions;
@@ -344,13 +415,80 @@ struct AtlasCommands::Impl {
     return out;
   }
 
+  // Sessions that could not be used at all (no reference, unreadable): path and why.
+  struct Skipped {
+    std::string path, why;
+  };
+
+  // Prepares each session; one that fails is skipped with a warning (issue 18).
+  std::vector<Prepared> prepare_usable(const std::vector<std::string>& paths, const RegistrationConfig& rc,
+                                       std::vector<Skipped>& skipped) const {
+    std::vector<Prepared> out;
+    for (const auto& p : paths) {
+      try {
+        out.push_back(prepare(p, rc, c));
+      } catch (const Error& e) {
+        skipped.push_back({p, e.what()});
+        std::fprintf(stderr, "warning: %s left out: %s\n", p.c_str(), e.what());
+      }
+    }
+    return out;
+  }
+
   int run_build() {
     out::check_output_file(output, {sessions.begin(), sessions.end()});  // before the long work
-    const RegistrationConfig rc = registration();
+    RegistrationConfig rc = registration();
     const FeatureSettings fs = feature_settings(resolution);
     const TrainSettings ts = train_settings();
-    const std::vector<Prepared> ps = prepare_all(sessions, rc);
-    const Rows r = rows(ps, fs);
+    std::vector<Skipped> skipped;
+    std::vector<Prepared> ps = prepare_usable(sessions, rc, skipped);
+    // The atlas's nail prior: the mean outline of the nails the edges found. Sessions whose
+    // reference nail needed the prior are registered again with it.
+    {
+      std::vector<NailPrior> found;
+      for (const Prepared& p : ps)
+        if (p.nail_source == NailSource::edges) found.push_back(p.nail_prior);
+      if (!found.empty()) {
+        rc.nail.prior = mean_prior(found);
+        for (Prepared& p : ps)
+          if (p.nail_source != NailSource::edges) {
+            try {
+              p = prepare(p.path, rc, c);
+            } catch (const Error& e) {
+              std::fprintf(stderr, "warning: %s: with the atlas's mean nail: %s (kept as registered before)\n",
+                           p.path.c_str(), e.what());
+            }
+          }
+      }
+      if (!c.quiet)
+        std::fprintf(stderr, "nail prior: mean of %zu subjects' nails found by their edges%s\n", found.size(),
+                     found.empty() ? " (none: the built-in ellipse)" : "");
+    }
+    // A subject with too few registered frames of some class is left out, named.
+    std::vector<Prepared> kept;
+    for (Prepared& p : ps) {
+      std::array<int, kClasses> n{};
+      for (int l : p.labels) ++n[size_t(l)];
+      std::string why;
+      for (int k = 0; k < kClasses && why.empty(); ++k)
+        if (n[size_t(k)] < min_per_class)
+          why = "class " + std::string(class_name(k)) + " has " + std::to_string(n[size_t(k)]) +
+                " registered frames, need " + std::to_string(min_per_class) + " (" +
+                std::to_string(p.frames.size()) + " of " + std::to_string(p.total - p.unlabelled) +
+                " labelled frames registered)";
+      if (!why.empty()) {
+        std::fprintf(stderr, "warning: subject %s (%s) left out: %s\n", p.subject.c_str(), p.path.c_str(), why.c_str());
+        skipped.push_back({p.path, "subject " + p.subject + ": " + why});
+      } else {
+        kept.push_back(std::move(p));
+      }
+    }
+    if (kept.empty()) {
+      std::string why;
+      for (const Skipped& k : skipped) why += "\n  " + k.path + ": " + k.why;
+      throw Error("atlas build: no usable subject among " + std::to_string(sessions.size()) + " sessions:" + why);
+    }
+    const Rows r = rows(kept, fs);
     const auto t0 = std::chrono::steady_clock::now();
     Atlas a = train_atlas(r.X, r.labels, r.subjects, rc, fs, ts);
     const double fit_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
@@ -358,7 +496,9 @@ struct AtlasCommands::Impl {
     prov["software_version"] = NF_VERSION;
     prov["created_utc"] = utc_timestamp();
     nlohmann::json js = nlohmann::json::array();
-    for (const auto& p : ps) {
+    std::array<size_t, kRegistrationPaths> total_paths{};
+    size_t labelled = 0, registered = 0;
+    for (const auto& p : kept) {
       js.push_back({{"path", p.path},
                     {"subject", p.subject},
                     {"frames", p.total},
@@ -366,19 +506,44 @@ struct AtlasCommands::Impl {
                     {"unlabelled", p.unlabelled},
                     {"unregistered", p.unregistered},
                     {"reference_frame", p.reference},
-                    {"labels", p.label_source}});
+                    {"labels", p.label_source},
+                    {"registration", p.registration_json()}});
+      for (int k = 0; k < kRegistrationPaths; ++k) total_paths[size_t(k)] += p.paths[size_t(k)];
+      labelled += p.total - p.unlabelled, registered += p.frames.size();
     }
+    nlohmann::json left_out = nlohmann::json::array();
+    for (const Skipped& k : skipped) left_out.push_back({{"path", k.path}, {"why", k.why}});
+    nlohmann::json paths_json = {{"labelled", labelled}, {"registered", registered}};
+    for (int k = 1; k < kRegistrationPaths; ++k) paths_json[to_string(RegistrationPath(k))] = total_paths[size_t(k)];
     prov["sessions"] = js;
+    prov["left_out"] = left_out;
+    prov["registration"] = paths_json;
     prov["subjects"] = a.training_subjects;
     prov["images"] = r.X.rows();
     prov["pcs"] = a.lda.pcs;
     prov["fit_s"] = fit_s;
     a.provenance = prov;
     write_atlas(a, output);
+    if (json) {
+      nlohmann::json j = prov;
+      j["atlas"] = output;
+      std::printf("%s\n", j.dump().c_str());
+      return 0;
+    }
     std::printf(
         "wrote %s: %lld images of %zu subjects, %dx%d, %d PCs -> 5 discriminants, %zu subject layers, fit %.1f s\n",
         output.c_str(), static_cast<long long>(r.X.rows()), a.training_subjects.size(), fs.resolution, fs.resolution,
         a.lda.pcs, a.subjects.size(), fit_s);
+    std::printf("registration paths: ");
+    for (int k = 1; k < kRegistrationPaths; ++k)
+      std::printf("%s%s %zu (%.1f%%)", k > 1 ? ", " : "", to_string(RegistrationPath(k)), total_paths[size_t(k)],
+                  registered ? 100.0 * double(total_paths[size_t(k)]) / double(registered) : 0.0);
+    std::printf("; %zu of %zu labelled frames registered\n", registered, labelled);
+    for (const auto& p : kept)
+      std::printf("subject %s: registered %.1f%% (%zu of %zu; %s), nail from %s\n", p.subject.c_str(),
+                  100 * p.registered_share(), p.frames.size(), p.total - p.unlabelled, path_counts(p).c_str(),
+                  to_string(p.nail_source));
+    for (const Skipped& k : skipped) std::printf("left out: %s: %s\n", k.path.c_str(), k.why.c_str());
     return 0;
   }
 
@@ -428,7 +593,9 @@ struct AtlasCommands::Impl {
     if (hierarchical != "auto" && hierarchical != "subject" && hierarchical != "off")
       throw Error("--hierarchical '" + hierarchical + "': expected auto, subject or off");
     const Atlas a = read_atlas(atlas_path);
-    const std::vector<Prepared> ps = prepare_all(classify_sessions, a.registration);
+    std::vector<Skipped> skipped;
+    const std::vector<Prepared> ps = prepare_usable(classify_sessions, a.registration, skipped);
+    std::array<size_t, kRegistrationPaths> total_paths{};
     Evaluation ev;
     nlohmann::json subjects = nlohmann::json::object();
     std::string csv = "session,frame,subject,truth,decided";
@@ -448,8 +615,12 @@ struct AtlasCommands::Impl {
       }
       const bool in_atlas =
           std::find(a.training_subjects.begin(), a.training_subjects.end(), p.subject) != a.training_subjects.end();
-      subjects[p.subject] = {
-          {"in_atlas", in_atlas}, {"layer2", kind}, {"session", p.path}, {"reference_frame", p.reference}};
+      subjects[p.subject] = {{"in_atlas", in_atlas},
+                             {"layer2", kind},
+                             {"session", p.path},
+                             {"reference_frame", p.reference},
+                             {"registration", p.registration_json()}};
+      for (int k = 0; k < kRegistrationPaths; ++k) total_paths[size_t(k)] += p.paths[size_t(k)];
       unlabelled += p.unlabelled, unregistered += p.unregistered, total += p.total;
       for (size_t k = 0; k < p.canvases.size(); ++k) {
         const Decision d = decide(a, features(p.canvases[k], p.reference_canvas, a.features), layer);
@@ -473,13 +644,26 @@ struct AtlasCommands::Impl {
       j["unlabelled"] = unlabelled;
       j["unregistered"] = unregistered;
       j["hierarchical"] = hierarchical;
+      nlohmann::json reg = nlohmann::json::object();
+      for (int k = 1; k < kRegistrationPaths; ++k) reg[to_string(RegistrationPath(k))] = total_paths[size_t(k)];
+      j["registration"] = reg;
+      nlohmann::json left_out = nlohmann::json::array();
+      for (const Skipped& k : skipped) left_out.push_back({{"path", k.path}, {"why", k.why}});
+      j["left_out"] = left_out;
       std::printf("%s\n", j.dump().c_str());
     } else {
       std::string title = "Direction accuracy of " + atlas_path;
       std::printf("%s", ev.tables(title).c_str());
       for (const auto& [id, info] : subjects.items())
-        std::printf("subject %s: %s the atlas, -fy/-fz layer: %s\n", id.c_str(),
-                    info["in_atlas"].get<bool>() ? "in" : "not in", info["layer2"].get<std::string>().c_str());
+        std::printf("subject %s: %s the atlas, -fy/-fz layer: %s; registered %.1f%% (corners %zu, intensity %zu, "
+                    "contour %zu), nail from %s\n",
+                    id.c_str(), info["in_atlas"].get<bool>() ? "in" : "not in",
+                    info["layer2"].get<std::string>().c_str(),
+                    100 * info["registration"]["registered_share"].get<double>(),
+                    info["registration"]["corners"].get<size_t>(), info["registration"]["intensity"].get<size_t>(),
+                    info["registration"]["contour"].get<size_t>(),
+                    info["registration"]["nail"].get<std::string>().c_str());
+      for (const Skipped& k : skipped) std::printf("left out: %s: %s\n", k.path.c_str(), k.why.c_str());
       if (unregistered) std::printf("%zu labelled frames could not be registered and are not counted\n", unregistered);
     }
     if (ev.overall().all.n == 0) throw Error("classify: no labelled, registered frame to score");
@@ -504,6 +688,11 @@ AtlasCommands::AtlasCommands(CLI::App& app) : d_(std::make_unique<Impl>()) {
       ->check(CLI::Range(2, 200))
       ->capture_default_str();
   d.build->add_flag("--no-hierarchical", d.no_hierarchical, "No -fy/-fz second layer");
+  d.build->add_option("--min-per-class", d.min_per_class,
+                      "A subject with fewer registered frames of some class is left out (with a warning)")
+      ->check(CLI::Range(1, 1000))
+      ->capture_default_str();
+  d.build->add_flag("--json", d.json, "Print one JSON object (sessions, registration paths, left-out subjects)");
   d.add_training_options(d.build);
 
   d.sweep = d.atlas->add_subcommand("sweep", "Accuracy against resolution N (000 Fig. 22): a plot and a CSV");

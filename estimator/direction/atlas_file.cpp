@@ -151,6 +151,9 @@ void write_atlas(const Atlas& a, const std::filesystem::path& path) {
       h5::set_attr(g, "ransac_px", i.ransac_px);
       h5::set_attr(g, "min_inliers", int64_t{i.min_inliers});
       h5::set_attr(g, "max_perspective", i.max_perspective);
+      h5::set_attr(g, "intrafinger_fallbacks", int64_t{i.fallbacks});
+      h5::set_attr(g, "ecc_min_correlation", i.ecc_min_correlation);
+      h5::set_attr(g, "ecc_max_shift_px", i.ecc_max_shift_px);
       const NailSettings& n = r.nail;
       h5::set_attr(g, "nail_blur_px", n.blur_px);
       h5::set_attr(g, "nail_contrast_gain", n.contrast_gain);
@@ -161,6 +164,16 @@ void write_atlas(const Atlas& a, const std::filesystem::path& path) {
       h5::set_attr(g, "nail_control_points", int64_t{n.control_points});
       h5::set_attr(g, "nail_smoothness", n.smoothness);
       h5::set_attr(g, "nail_robust_iterations", int64_t{n.robust_iterations});
+      h5::set_attr(g, "nail_prior_fallback", int64_t{n.prior_fallback});
+      h5::set_attr(g, "nail_guide_band", n.guide_band);
+      h5::set_attr(g, "nail_min_edge_snr", n.min_edge_snr);
+      h5::set_attr(g, "nail_prior_weight", n.prior_weight);
+      h5::set_attr(g, "nail_min_guided_share", n.min_guided_share);
+      h5::set_attr(g, "nail_prior_centre_u", n.prior.centre_u);
+      h5::set_attr(g, "nail_prior_centre_d", n.prior.centre_d);
+      if (!n.prior.radii.empty())
+        h5::write_matrix(g, "nail_prior_radii",
+                         Eigen::Map<const Eigen::VectorXd>(n.prior.radii.data(), Eigen::Index(n.prior.radii.size())));
       const AtlasShape& s = r.shape;
       h5::set_attr(g, "atlas_nail_radius", s.nail_radius);
       h5::set_attr(g, "atlas_ring_outer", s.ring_outer);
@@ -276,6 +289,10 @@ Atlas read_atlas(const std::filesystem::path& path) {
     i.ransac_px = h5::get_attr_double(g, "ransac_px");
     i.min_inliers = int(h5::get_attr_int(g, "min_inliers"));
     i.max_perspective = h5::get_attr_double(g, "max_perspective");
+    // Issue 18's fallbacks; absent from older atlases (their defaults apply).
+    if (h5::has_attr(g, "intrafinger_fallbacks")) i.fallbacks = h5::get_attr_int(g, "intrafinger_fallbacks") != 0;
+    if (h5::has_attr(g, "ecc_min_correlation")) i.ecc_min_correlation = h5::get_attr_double(g, "ecc_min_correlation");
+    if (h5::has_attr(g, "ecc_max_shift_px")) i.ecc_max_shift_px = h5::get_attr_double(g, "ecc_max_shift_px");
     NailSettings& n = r.nail;
     n.blur_px = h5::get_attr_double(g, "nail_blur_px");
     n.contrast_gain = h5::get_attr_double(g, "nail_contrast_gain");
@@ -286,6 +303,20 @@ Atlas read_atlas(const std::filesystem::path& path) {
     n.control_points = int(h5::get_attr_int(g, "nail_control_points"));
     n.smoothness = h5::get_attr_double(g, "nail_smoothness");
     n.robust_iterations = int(h5::get_attr_int(g, "nail_robust_iterations"));
+    if (h5::has_attr(g, "nail_prior_fallback")) n.prior_fallback = h5::get_attr_int(g, "nail_prior_fallback") != 0;
+    if (h5::has_attr(g, "nail_guide_band")) n.guide_band = h5::get_attr_double(g, "nail_guide_band");
+    if (h5::has_attr(g, "nail_min_edge_snr")) n.min_edge_snr = h5::get_attr_double(g, "nail_min_edge_snr");
+    if (h5::has_attr(g, "nail_prior_weight")) n.prior_weight = h5::get_attr_double(g, "nail_prior_weight");
+    if (h5::has_attr(g, "nail_min_guided_share")) n.min_guided_share = h5::get_attr_double(g, "nail_min_guided_share");
+    if (h5::has_attr(g, "nail_prior_centre_u")) n.prior.centre_u = h5::get_attr_double(g, "nail_prior_centre_u");
+    if (h5::has_attr(g, "nail_prior_centre_d")) n.prior.centre_d = h5::get_attr_double(g, "nail_prior_centre_d");
+    if (h5::exists(g, "nail_prior_radii")) {
+      const Eigen::MatrixXd radii = h5::read_matrix(g, "nail_prior_radii");
+      if (radii.cols() != 1)
+        rd.bad("/registration/nail_prior_radii", std::to_string(radii.rows()) + "×" + std::to_string(radii.cols()),
+               "n×1");
+      n.prior.radii.assign(radii.data(), radii.data() + radii.size());
+    }
     AtlasShape& s = r.shape;
     s.nail_radius = h5::get_attr_double(g, "atlas_nail_radius");
     s.ring_outer = h5::get_attr_double(g, "atlas_ring_outer");

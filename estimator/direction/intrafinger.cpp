@@ -4,6 +4,7 @@
 #include <cmath>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgproc.hpp>
+#include <opencv2/video/tracking.hpp>
 
 #include "common/error.h"
 
@@ -23,6 +24,22 @@ void IntrafingerSettings::validate() const {
   if (!(ransac_px > 0)) bad("ransac_px", ransac_px, "> 0");
   if (min_inliers < 4) bad("min_inliers", min_inliers, ">= 4");
   if (!(edge_margin_px >= 0)) bad("edge_margin_px", edge_margin_px, ">= 0");
+  if (!(ecc_min_correlation > 0 && ecc_min_correlation < 1)) bad("ecc_min_correlation", ecc_min_correlation, "0..1");
+  if (!(ecc_max_shift_px > 0)) bad("ecc_max_shift_px", ecc_max_shift_px, "> 0");
+}
+
+const char* to_string(RegistrationPath p) {
+  switch (p) {
+    case RegistrationPath::none:
+      return "none";
+    case RegistrationPath::corners:
+      return "corners";
+    case RegistrationPath::intensity:
+      return "intensity";
+    case RegistrationPath::contour:
+      return "contour";
+  }
+  return "?";
 }
 
 cv::Matx33d pose_similarity(const FingerPose& from, const FingerPose& to) {
@@ -139,6 +156,14 @@ cv::Point2d peak(const std::vector<float>& sc, int rad, float& value) {
   return p;
 }
 
+// What ECC aligns: the intensity smoothed past the texture (σ 2 px), so the finger's
+// outline, shading and nail carry it.
+cv::Mat ecc_image(const cv::Mat& intensity) {
+  cv::Mat out;
+  cv::GaussianBlur(intensity, out, cv::Size(0, 0), 2.0);
+  return out;
+}
+
 cv::Point2d apply(const cv::Matx33d& H, cv::Point2d p) {
   const cv::Vec3d q = H * cv::Vec3d(p.x, p.y, 1);
   return {q[0] / q[2], q[1] / q[2]};
@@ -161,6 +186,63 @@ IntrafingerRegistrar::IntrafingerRegistrar(const FingerView& reference, const In
     ref_ok_[i] = window(ref_texture_, c, s_.window_px, ref_windows_.ptr<float>(int(i)));
   }
   cv::integral(ref_texture_, ref_sum_, ref_sqsum_, CV_64F, CV_64F);
+  ref_smooth_ = ecc_image(reference.intensity);
+  cv::erode(reference.mask, ref_mask_, cv::getStructuringElement(cv::MORPH_ELLIPSE, {5, 5}));
+  // ECC runs on the finger's bounding box (padded, even-sized for the half-scale pyramid).
+  cv::Rect box = cv::boundingRect(reference.mask);
+  box.x -= 8, box.y -= 8, box.width += 16, box.height += 16;
+  box &= cv::Rect(0, 0, reference.mask.cols, reference.mask.rows);
+  box.width -= box.width % 2, box.height -= box.height % 2;
+  ref_box_ = box;
+}
+
+bool IntrafingerRegistrar::ecc(const cv::Mat& warped, const cv::Mat& warped_mask, cv::Matx33d& E, double& rho,
+                               std::string& why) const {
+  if (ref_box_.width < 16 || ref_box_.height < 16) {
+    why = "finger too small for intensity alignment";
+    return false;
+  }
+  // Half scale: ECC's cost falls 4×, and its precision (a fraction of a half-scale pixel)
+  // stays below the silhouette's.
+  cv::Mat tmpl, input, mask;
+  cv::pyrDown(ref_smooth_(ref_box_), tmpl);
+  cv::pyrDown(ecc_image(warped)(ref_box_), input);
+  // Both fingers and a band around them: the outline (finger against the dark
+  // background) is the strongest structure a textureless finger has.
+  cv::Mat both = ref_mask_(ref_box_) | warped_mask(ref_box_);
+  cv::dilate(both, both, cv::getStructuringElement(cv::MORPH_ELLIPSE, {9, 9}));
+  cv::resize(both, mask, tmpl.size(), 0, 0, cv::INTER_NEAREST);
+  cv::Mat W = cv::Mat::eye(2, 3, CV_32F);
+  try {
+    rho = cv::findTransformECC(tmpl, input, W, cv::MOTION_EUCLIDEAN,
+                               cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 40, 1e-4), mask, 3);
+  } catch (const cv::Exception& e) {
+    why = std::string("intensity alignment did not converge (") + e.err + ")";
+    return false;
+  }
+  if (!(rho >= s_.ecc_min_correlation)) {
+    why = "intensity alignment correlates " + std::to_string(rho) + ", need " + std::to_string(s_.ecc_min_correlation);
+    return false;
+  }
+  // W maps half-scale box px of the reference to those of the frame. In full-scale
+  // reference px: x_box = 2 x_half + 0.5 (pixel centres), x = x_box + box origin.
+  const cv::Matx33d Wh(W.at<float>(0, 0), W.at<float>(0, 1), W.at<float>(0, 2), W.at<float>(1, 0), W.at<float>(1, 1),
+                       W.at<float>(1, 2), 0, 0, 1);
+  const cv::Matx33d up(2, 0, 0.5 + ref_box_.x, 0, 2, 0.5 + ref_box_.y, 0, 0, 1);
+  const cv::Matx33d Wf = up * Wh * up.inv();  // reference px -> aligned-frame px
+  E = Wf.inv();                               // aligned-frame px -> reference px
+  double shift = 0;
+  for (const cv::Point2d c : {cv::Point2d(ref_box_.tl()), cv::Point2d(ref_box_.br()),
+                              cv::Point2d(ref_box_.x, ref_box_.br().y), cv::Point2d(ref_box_.br().x, ref_box_.y)}) {
+    const cv::Point2d q = apply(E, c);
+    shift = std::max(shift, std::hypot(q.x - c.x, q.y - c.y));
+  }
+  if (shift > s_.ecc_max_shift_px) {
+    why = "intensity alignment moves the finger " + std::to_string(shift) + " px from its silhouette's, more than " +
+          std::to_string(s_.ecc_max_shift_px);
+    return false;
+  }
+  return true;
 }
 
 IntrafingerResult IntrafingerRegistrar::run(const FingerView& frame) const {
@@ -169,17 +251,44 @@ IntrafingerResult IntrafingerRegistrar::run(const FingerView& frame) const {
     r.failure = frame.failure;
     return r;
   }
+  // Coarse: silhouette similarity, frame -> reference. Match in the reference's frame.
+  const cv::Matx33d coarse = pose_similarity(frame.pose, ref_pose_);
+  const cv::Matx23d S(coarse(0, 0), coarse(0, 1), coarse(0, 2), coarse(1, 0), coarse(1, 1), coarse(1, 2));
+  cv::Mat warped, warped_mask;
+  cv::warpAffine(frame.intensity, warped, S, ref_texture_.size(), cv::INTER_LINEAR, cv::BORDER_CONSTANT, 0);
+  cv::warpAffine(frame.mask, warped_mask, S, ref_texture_.size(), cv::INTER_NEAREST, cv::BORDER_CONSTANT, 0);
+  r = corners_path(warped, warped_mask);
+  r.coarse = coarse;
+  if (r.ok) {
+    r.H = r.H * coarse;
+    r.path = RegistrationPath::corners;
+    return r;
+  }
+  if (!s_.fallbacks) return r;
+  r.corner_failure = r.failure;
+  r.failure.clear();
+  cv::Matx33d E;
+  std::string why;
+  if (ecc(warped, warped_mask, E, r.ecc_correlation, why)) {
+    r.H = E * coarse;
+    r.path = RegistrationPath::intensity;
+  } else {
+    r.H = coarse;
+    r.path = RegistrationPath::contour;
+    r.corner_failure += "; " + why;
+  }
+  r.ok = true;
+  return r;
+}
+
+// Corner correlation pairs and RANSAC; H is the refinement of the coarse alignment.
+IntrafingerResult IntrafingerRegistrar::corners_path(const cv::Mat& warped, const cv::Mat& warped_mask) const {
+  IntrafingerResult r;
   if (ref_pts_.size() < size_t(s_.min_inliers)) {
     r.failure =
         "reference image has " + std::to_string(ref_pts_.size()) + " corners, need " + std::to_string(s_.min_inliers);
     return r;
   }
-  // Coarse: silhouette similarity, frame -> reference. Match in the reference's frame.
-  r.coarse = pose_similarity(frame.pose, ref_pose_);
-  const cv::Matx23d S(r.coarse(0, 0), r.coarse(0, 1), r.coarse(0, 2), r.coarse(1, 0), r.coarse(1, 1), r.coarse(1, 2));
-  cv::Mat warped, warped_mask;
-  cv::warpAffine(frame.intensity, warped, S, ref_texture_.size(), cv::INTER_LINEAR, cv::BORDER_CONSTANT, 0);
-  cv::warpAffine(frame.mask, warped_mask, S, ref_texture_.size(), cv::INTER_NEAREST, cv::BORDER_CONSTANT, 0);
   const cv::Mat sm = texture(warped);
   // Pairs: each reference corner's window is correlated over the search disk in the
   // coarsely aligned frame; the peak (refined to sub-pixel) must correlate at least
@@ -265,7 +374,7 @@ IntrafingerResult IntrafingerRegistrar::run(const FingerView& frame) const {
         "implausible homography (perspective terms " + std::to_string(Hn(2, 0)) + ", " + std::to_string(Hn(2, 1)) + ")";
     return r;
   }
-  r.H = Hn * r.coarse;
+  r.H = Hn;
   r.ok = true;
   return r;
 }

@@ -24,6 +24,18 @@
 //    default: on the phantom, whose poses are similarities, the homography's four extra
 //    parameters fitted to ~30 pairs over part of the finger extrapolate worse than the
 //    silhouette alone; docs/direction.md has the figures).
+//
+// No single cue is load-bearing (issue 18). A finger with little texture (smooth or dark
+// skin, defocus, a low-resolution webcam) gives few corners or few correlated pairs. Then:
+//  - intensity: the coarsely aligned frame is refined by ECC (enhanced correlation
+//    coefficient, OpenCV's findTransformECC; a Euclidean motion, the scale being the
+//    silhouettes') on the smoothed intensity inside the finger. It uses the whole
+//    finger's shading, outline and nail, not its texture. Accepted when it converges, its
+//    correlation is at least ecc_min_correlation and it moves no point of the finger more
+//    than ecc_max_shift_px from the silhouette alignment;
+//  - contour: otherwise the silhouette similarity alone (the finger's outline: tip, axis,
+//    width; 002's scaled rigid-body registration), the cue that never needs texture.
+// Each result says which path it took (`path`) and why the corners were not used.
 
 #include <opencv2/core.hpp>
 #include <string>
@@ -35,6 +47,11 @@ namespace nf::direction {
 
 // The transform fitted to the pairs (after the coarse similarity).
 enum class IntrafingerModel { homography, affine, similarity };
+
+// Which cue registered a frame.
+enum class RegistrationPath { none, corners, intensity, contour };
+inline constexpr int kRegistrationPaths = 4;
+const char* to_string(RegistrationPath p);
 
 struct IntrafingerSettings {
   IntrafingerModel model = IntrafingerModel::similarity;  // 000: homography (see docs/direction.md)
@@ -50,6 +67,10 @@ struct IntrafingerSettings {
   double ransac_px = 1.0;        // RANSAC inlier threshold [px]
   int min_inliers = 12;
   double max_perspective = 2e-3;  // |h31|, |h32| of a plausible homography [1/px]
+  // Fallbacks when the corners cannot register a frame (false: fail, as before issue 18).
+  bool fallbacks = true;
+  double ecc_min_correlation = 0.5;  // ECC correlation coefficient, at least (a sanity bound)
+  double ecc_max_shift_px = 6;       // ECC's correction of the silhouette alignment, at most [px]
 
   void validate() const;  // throws nf::Error naming the field
 };
@@ -63,6 +84,9 @@ struct IntrafingerResult {
   int pairs = 0;                            // mutual-best correlated pairs
   int inliers = 0;                          // RANSAC inliers
   double rms_px = 0;                        // inlier reprojection error [working px]
+  RegistrationPath path = RegistrationPath::none;  // the cue that registered the frame
+  std::string corner_failure;  // why the corners did not (path intensity or contour)
+  double ecc_correlation = 0;  // ECC's correlation coefficient, when tried
 };
 
 // Holds one reference image's corners and windows. run() is const and thread-safe.
@@ -75,6 +99,11 @@ class IntrafingerRegistrar {
   const std::vector<cv::Point2f>& reference_corners() const { return ref_pts_; }
 
  private:
+  IntrafingerResult corners_path(const cv::Mat& warped, const cv::Mat& warped_mask) const;
+  // ECC refinement E (reference px -> reference px) of the coarsely aligned frame.
+  bool ecc(const cv::Mat& warped, const cv::Mat& warped_mask, cv::Matx33d& E, double& rho,
+           std::string& why) const;
+
   IntrafingerSettings s_;
   FingerPose ref_pose_;
   cv::Mat ref_texture_;
@@ -82,6 +111,9 @@ class IntrafingerRegistrar {
   cv::Mat ref_windows_;          // normalised window of each corner, one per row
   std::vector<bool> ref_ok_;     // the corner's window is whole and not flat
   cv::Mat ref_sum_, ref_sqsum_;  // integral images of ref_texture_
+  cv::Mat ref_smooth_;           // smoothed intensity, for ECC
+  cv::Mat ref_mask_;             // the reference's finger, eroded (ECC's template mask)
+  cv::Rect ref_box_;             // its bounding box, padded
 };
 
 // The similarity that takes pose `from` onto pose `to` (tip onto tip, axis onto axis,

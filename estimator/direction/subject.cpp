@@ -1,5 +1,6 @@
 #include "estimator/direction/subject.h"
 
+#include <algorithm>
 #include <opencv2/imgproc.hpp>
 
 #include "common/error.h"
@@ -45,6 +46,38 @@ FrameRegistration SubjectRegistration::register_frame(const cv::Mat& frame, cv::
   canvas = sample(scratch.view.intensity, compose(warp_.map, r.intrafinger.H), cv::INTER_CUBIC);
   r.ok = true;
   return r;
+}
+
+ChosenReference choose_reference(const std::function<cv::Mat(size_t)>& frame, size_t candidates,
+                                 const RegistrationConfig& config, size_t edge_tries) {
+  ChosenReference c;
+  RegistrationConfig strict = config;
+  strict.nail.prior_fallback = false;
+  const size_t tries = std::min(candidates, edge_tries);
+  std::vector<cv::Mat> read(tries);
+  for (size_t i = 0; i < tries; ++i) {
+    read[i] = frame(i);
+    try {
+      SubjectRegistration probe(read[i], strict);
+      c.registration = std::make_unique<SubjectRegistration>(read[i], config);
+      c.index = i;
+      return c;
+    } catch (const Error& e) {
+      c.rejected.emplace_back(i, e.what());
+    }
+  }
+  if (!config.nail.prior_fallback) return c;
+  for (size_t i = 0; i < candidates; ++i) {
+    try {
+      c.registration = std::make_unique<SubjectRegistration>(i < tries ? read[i] : frame(i), config);
+      c.index = i;
+      return c;
+    } catch (const Error& e) {
+      if (i >= tries) c.rejected.emplace_back(i, e.what());
+      if (i + 1 >= tries + 5) break;  // ten frames tried: the session shows no usable finger
+    }
+  }
+  return c;
 }
 
 }  // namespace nf::direction

@@ -5,8 +5,11 @@
 // register_frame() takes any later image of that finger to the atlas canvas:
 //   frame --FingerViewer--> working view --H (intrafinger)--> reference --warp--> canvas.
 // The two maps are composed and the frame is sampled once (cubic), background 0.
+#include <functional>
+#include <memory>
 #include <opencv2/core.hpp>
 #include <string>
+#include <vector>
 
 #include "estimator/direction/atlas_shape.h"
 #include "estimator/direction/finger_view.h"
@@ -60,5 +63,19 @@ class SubjectRegistration {
   SubjectWarp warp_;
   cv::Mat ref_canvas_;
 };
+
+// A zero-force reference among candidate frames (issue 18: a weak reference frame does not
+// end the session). `frame(i)` reads candidate i; candidates come in order of preference
+// (least force first). The first of the first `edge_tries` whose nail the edges find
+// (no shape prior) is taken; failing that, the first that registers with the config's
+// fallbacks (nail guided by, or taken from, the prior). `registration` is null when no
+// candidate is usable; `rejected` says why each tried candidate was not taken.
+struct ChosenReference {
+  std::unique_ptr<SubjectRegistration> registration;
+  size_t index = 0;  // the chosen candidate
+  std::vector<std::pair<size_t, std::string>> rejected;
+};
+ChosenReference choose_reference(const std::function<cv::Mat(size_t)>& frame, size_t candidates,
+                                 const RegistrationConfig& config, size_t edge_tries = 5);
 
 }  // namespace nf::direction

@@ -1,7 +1,7 @@
 # Direction classification (000): tests/estimator/direction mirrors estimator/direction.
 nf_add_gtest(test_direction
   SOURCES test_direction_math.cpp test_direction_registration.cpp test_direction_atlas_file.cpp
-          test_direction_end_to_end.cpp
+          test_direction_end_to_end.cpp test_direction_fallbacks.cpp
   LIBS nf_direction nf_phantom)
 
 # The CLI: atlas build, classify (text, JSON, HDF5 and import dirs, labels from forces),

@@ -102,6 +102,46 @@ mkdir empty
 expect_fail "empty" "$nf" atlas build -q empty -o bad.h5
 expect_fail "reference" "$nf" classify -q atlas.h5 test5 --reference 9999
 cp -r train1 nozero && grep -v ",zero$" train1/labels.csv > nozero/labels.csv
-expect_fail "class zero has 0 training images" "$nf" atlas build -q nozero -o nozero.h5 --resolution 10
+expect_fail "subject P01: class zero has 0 registered frames" "$nf" atlas build -q nozero -o nozero.h5 --resolution 10
 expect_fail "expected raw, ratio or difference" "$nf" atlas build -q train1 -o x.h5 --features colour
+
+# Issue 18: a session with no usable finger (every frame dark) is left out, named, and
+# the atlas is built from the others; per-path registration counts are reported. Only
+# unusable sessions: the build fails, saying why.
+cp -r train2 blank
+python3 - blank/frames <<'PY'
+import os, struct, sys, zlib
+d = sys.argv[1]
+def png(w, h):
+    raw = b"".join(b"\0" + bytes([12, 12, 12]) * w for _ in range(h))
+    chunk = lambda t, data: struct.pack(">I", len(data)) + t + data + struct.pack(">I", zlib.crc32(t + data) & 0xffffffff)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)) + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b"")
+for f in os.listdir(d):
+    if f.endswith(".png"):
+        open(os.path.join(d, f), "wb").write(png(320, 240))
+PY
+sed -i 's/,P02,/,PX2,/' blank/labels.csv
+"$nf" atlas build -q train0 blank train1 -o skip.h5 --resolution 10 > skip.txt 2> skip.err
+cat skip.txt skip.err
+grep -q "wrote skip.h5: .* of 2 subjects" skip.txt
+grep -q "warning: blank left out: .*no usable reference frame" skip.err
+grep -q "registration paths: corners" skip.txt
+grep -q "subject P00: registered 100.0%" skip.txt
+"$nf" atlas build -q train0 train1 -o skip2.h5 --resolution 10 --json > build.json
+python3 - build.json <<'PY'
+import json, sys
+j = json.load(open(sys.argv[1]))
+r = j["registration"]
+assert r["registered"] == r["corners"] + r["intensity"] + r["contour"] == 96, r
+s = j["sessions"][0]["registration"]
+assert s["registered_share"] == 1.0 and s["nail"] == "edges", s
+PY
+"$nf" classify -q atlas.h5 test5 blank --json > skipc.json 2> skipc.err
+python3 -c "
+import json; j = json.load(open('skipc.json'))
+assert j['left_out'][0]['path'] == 'blank', j['left_out']
+assert j['registration']['corners'] + j['registration']['intensity'] + j['registration']['contour'] == j['n'], j['registration']
+assert j['subjects']['P05']['registration']['registered_share'] == 1.0
+"
+expect_fail "no usable subject among 1 sessions" "$nf" atlas build -q blank -o blank.h5 --resolution 10
 echo "direction CLI OK"
