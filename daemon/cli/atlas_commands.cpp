@@ -429,7 +429,7 @@ struct AtlasCommands::Impl {
         out.push_back(prepare(p, rc, c));
       } catch (const Error& e) {
         skipped.push_back({p, e.what()});
-        std::fprintf(stderr, "warning: %s left out: %s\n", p.c_str(), e.what());
+        std::fprintf(stderr, "warning: left out: %s\n", e.what());
       }
     }
     return out;
@@ -478,14 +478,14 @@ struct AtlasCommands::Impl {
                 " labelled frames registered)";
       if (!why.empty()) {
         std::fprintf(stderr, "warning: subject %s (%s) left out: %s\n", p.subject.c_str(), p.path.c_str(), why.c_str());
-        skipped.push_back({p.path, "subject " + p.subject + ": " + why});
+        skipped.push_back({p.path, p.path + ": subject " + p.subject + ": " + why});
       } else {
         kept.push_back(std::move(p));
       }
     }
     if (kept.empty()) {
       std::string why;
-      for (const Skipped& k : skipped) why += "\n  " + k.path + ": " + k.why;
+      for (const Skipped& k : skipped) why += "\n  " + k.why;
       throw Error("atlas build: no usable subject among " + std::to_string(sessions.size()) + " sessions:" + why);
     }
     const Rows r = rows(kept, fs);
@@ -543,7 +543,7 @@ struct AtlasCommands::Impl {
       std::printf("subject %s: registered %.1f%% (%zu of %zu; %s), nail from %s\n", p.subject.c_str(),
                   100 * p.registered_share(), p.frames.size(), p.total - p.unlabelled, path_counts(p).c_str(),
                   to_string(p.nail_source));
-    for (const Skipped& k : skipped) std::printf("left out: %s: %s\n", k.path.c_str(), k.why.c_str());
+    for (const Skipped& k : skipped) std::printf("left out: %s\n", k.why.c_str());
     return 0;
   }
 
@@ -663,7 +663,7 @@ struct AtlasCommands::Impl {
                     info["registration"]["corners"].get<size_t>(), info["registration"]["intensity"].get<size_t>(),
                     info["registration"]["contour"].get<size_t>(),
                     info["registration"]["nail"].get<std::string>().c_str());
-      for (const Skipped& k : skipped) std::printf("left out: %s: %s\n", k.path.c_str(), k.why.c_str());
+      for (const Skipped& k : skipped) std::printf("left out: %s\n", k.why.c_str());
       if (unregistered) std::printf("%zu labelled frames could not be registered and are not counted\n", unregistered);
     }
     if (ev.overall().all.n == 0) throw Error("classify: no labelled, registered frame to score");

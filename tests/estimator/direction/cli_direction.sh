@@ -124,7 +124,7 @@ sed -i 's/,P02,/,PX2,/' blank/labels.csv
 "$nf" atlas build -q train0 blank train1 -o skip.h5 --resolution 10 > skip.txt 2> skip.err
 cat skip.txt skip.err
 grep -q "wrote skip.h5: .* of 2 subjects" skip.txt
-grep -q "warning: blank left out: .*no usable reference frame" skip.err
+grep -q "warning: left out: blank: no usable reference frame" skip.err
 grep -q "registration paths: corners" skip.txt
 grep -q "subject P00: registered 100.0%" skip.txt
 "$nf" atlas build -q train0 train1 -o skip2.h5 --resolution 10 --json > build.json
