@@ -3,12 +3,16 @@
 //                      DirectionClassifier: view, intrafinger registration, warp, features,
 //                      PCA-LDA projection, Bayes (+ layer 2); p50/p99 of single calls
 //   BM_Stage           the stages alone at 640×480
+//   BM_ClassifyFallback the same on defocused frames (texture blurred away, σ 5 px at 320
+//                      px), where the corner pairs fail and the intensity (ECC) or contour
+//                      fallback registers (issue 18); CPU time per path
 //   BM_SetReference    the once-per-user step: nail contour, elastic warp (a new finger)
 //   BM_BuildAtlas      training from 1680 registered images at N = 20 and 50
 #include <benchmark/benchmark.h>
 
 #include <algorithm>
 #include <chrono>
+#include <ctime>
 #include <map>
 #include <opencv2/imgproc.hpp>
 #include <random>
@@ -113,6 +117,42 @@ void BM_ClassifyFrame(benchmark::State& state) {
                  std::to_string(state.range(1)) + "x" + std::to_string(state.range(1)) + ", 6 classes");
 }
 BENCHMARK(BM_ClassifyFrame)->Args({640, 50})->Args({640, 20})->Args({320, 50})->Unit(benchmark::kMicrosecond);
+
+void BM_ClassifyFallback(benchmark::State& state) {
+  const cv::Size size(640, 480);
+  const Fixture& f = fixture(size, 50);
+  auto blur = [&](const cv::Mat& img) {
+    cv::Mat out;
+    cv::GaussianBlur(img, out, cv::Size(0, 0), 5.0 * img.cols / 320.0);
+    return out;
+  };
+  static std::vector<cv::Mat> frames;
+  static cv::Mat reference;
+  if (frames.empty()) {
+    reference = blur(f.reference);
+    for (const cv::Mat& img : f.frames) frames.push_back(blur(img));
+  }
+  DirectionClassifier c(f.atlas);
+  c.set_reference(reference, "P04");
+  std::map<RegistrationPath, std::vector<double>> cpu_us;
+  size_t i = 0, failed = 0;
+  for (auto _ : state) {
+    const cv::Mat& img = frames[i++ % frames.size()];
+    const std::clock_t t0 = std::clock();
+    const DirectionResult r = c.classify(img);
+    cpu_us[r.intrafinger.path].push_back(1e6 * double(std::clock() - t0) / CLOCKS_PER_SEC);
+    failed += !r.ok;
+    benchmark::DoNotOptimize(r.label);
+  }
+  for (auto& [path, v] : cpu_us) {
+    std::sort(v.begin(), v.end());
+    state.counters[std::string(to_string(path)) + "_n"] = double(v.size());
+    state.counters[std::string(to_string(path)) + "_cpu_p50_us"] = v[v.size() / 2];
+  }
+  state.counters["failed"] = double(failed);
+  state.SetLabel("640x480 RGB defocused -> 50x50");
+}
+BENCHMARK(BM_ClassifyFallback)->Unit(benchmark::kMicrosecond);
 
 void BM_Stage(benchmark::State& state) {
   const Fixture& f = fixture({640, 480}, 50);

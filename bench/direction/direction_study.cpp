@@ -16,6 +16,7 @@
 //                   [--folds 5] [--intrafinger similarity|homography] [--out DIR]
 //                   [--no-variants] [--no-sweep] [--sweep-resolutions 2,3,...,50]
 #include <CLI/CLI.hpp>
+#include <array>
 #include <chrono>
 #include <cstdio>
 #include <fstream>
@@ -153,6 +154,8 @@ int main(int argc, char** argv) {
   app.add_option("--intrafinger", intrafinger, "similarity, affine or homography (000)")->capture_default_str();
   app.add_option("--resolution", resolution, "N of the headline figures (variants: 30, sweep: all)")
       ->capture_default_str();
+  app.add_option("--family", po.family, "Degraded fingers: phantom, textureless, no-free-edge, faint (issue 18)")
+      ->capture_default_str();
   app.add_flag("--no-variants", no_variants);
   app.add_flag("--no-sweep", no_sweep);
   std::vector<int> sweep_ns = {2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30, 40, 50};
@@ -190,7 +193,9 @@ int main(int argc, char** argv) {
   // Registration quality.
   {
     std::vector<double> nail, before, after, ec, ef, db, da;
-    int folds_px = 0, failed = 0, frames = 0, bad_refs = 0;
+    int folds_px = 0, failed = 0, frames = 0, bad_refs = 0, passed_over = 0;
+    std::array<int, kRegistrationPaths> paths{};
+    std::map<std::string, int> nail_sources;
     for (const auto* set : {&pop.train, &pop.test}) {
       for (const Recording& r : *set) {
         if (!r.failure.empty()) {
@@ -200,12 +205,15 @@ int main(int argc, char** argv) {
         }
         nail.push_back(r.nail_dice), before.push_back(r.atlas_dice_before), after.push_back(r.atlas_dice_after);
         folds_px += r.folds;
+        ++nail_sources[to_string(r.nail_source)];
+        passed_over += r.rejected_references;
         for (const auto& f : r.frames) {
           ++frames;
           if (f.canvas.empty()) {
             ++failed;
             continue;
           }
+          ++paths[size_t(f.path)];
           ec.push_back(f.coarse_err_px), ef.push_back(f.fine_err_px), db.push_back(f.nail_dice_before),
               da.push_back(f.nail_dice_after);
         }
@@ -231,6 +239,21 @@ int main(int argc, char** argv) {
         "Frames not registered: %d of %d; references unusable: %d; folded atlas pixels: %d.\n\n",
         std::min(320, po.size.width), sec.median, sec.p95, sef.median, sef.p95, failed, frames, bad_refs, folds_px);
     md += line;
+    const int registered = frames - failed;
+    auto share = [&](RegistrationPath q) { return registered ? 100.0 * paths[size_t(q)] / registered : 0.0; };
+    std::string sources;
+    for (const auto& [k, v] : nail_sources) sources += (sources.empty() ? "" : ", ") + k + " " + std::to_string(v);
+    std::snprintf(line, sizeof line,
+                  "Registration paths (issue 18) of the %d registered frames: corners %.1f%%, intensity %.1f%%, "
+                  "contour %.1f%%. Reference nails: %s; rest frames passed over for a weak reference: %d.\n\n",
+                  registered, share(RegistrationPath::corners), share(RegistrationPath::intensity),
+                  share(RegistrationPath::contour), sources.c_str(), passed_over);
+    md += line;
+    js["paths"] = {{"corners", paths[size_t(RegistrationPath::corners)]},
+                   {"intensity", paths[size_t(RegistrationPath::intensity)]},
+                   {"contour", paths[size_t(RegistrationPath::contour)]}};
+    js["nail_sources"] = nail_sources;
+    js["family"] = po.family;
     js["registration"] = {{"nail_dice_mean", sn.mean},
                           {"nail_dice_min", sn.min},
                           {"atlas_dice_before_mean", sb.mean},

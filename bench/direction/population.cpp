@@ -1,11 +1,13 @@
 #include "bench/direction/population.h"
 
+#include <algorithm>
 #include <atomic>
 #include <cmath>
 #include <mutex>
 #include <opencv2/imgproc.hpp>
 #include <thread>
 
+#include "common/error.h"
 #include "estimator/direction/interfinger.h"
 
 namespace nf::direction::study {
@@ -26,25 +28,45 @@ cv::Point2d apply(const cv::Matx33d& H, cv::Point2d p) {
   return {q[0] / q[2], q[1] / q[2]};
 }
 
+phantom::Subject degrade(phantom::Subject s, const std::string& family) {
+  if (family == "no-free-edge") s.free_edge_width = 0;
+  if (family == "faint")
+    for (auto* c : {&s.nail_rgb, &s.lunula_rgb, &s.free_edge_rgb})
+      for (size_t i = 0; i < 3; ++i) (*c)[i] = s.skin_rgb[i] + 0.15 * ((*c)[i] - s.skin_rgb[i]);
+  return s;
+}
+
+cv::Mat degrade(cv::Mat img, const std::string& family) {
+  if (family == "textureless") cv::GaussianBlur(img, img, cv::Size(0, 0), 5.0 * img.cols / 320.0);
+  return img;
+}
+
 Recording make_recording(const PopulationOptions& o, int subject, bool test, const RegistrationConfig& config) {
+  if (o.family != "phantom" && o.family != "textureless" && o.family != "no-free-edge" && o.family != "faint")
+    throw Error("--family '" + o.family + "': expected phantom, textureless, no-free-edge or faint");
   const phantom::SessionOptions so = session_options(o, subject, test);
   const phantom::Session s = phantom::simulate(so);
-  const phantom::Renderer ren(s.subject, so.size);
+  const phantom::Renderer ren(degrade(s.subject, o.family), so.size);
   const phantom::Geometry geo = phantom::nominal_geometry(s.subject, so.size);
   Recording rec;
   rec.subject = s.subject.id;
-  double least = 1e300;
-  for (size_t k = 0; k < s.frames.size(); ++k) {
-    if (s.frames[k].force.norm() < least) least = s.frames[k].force.norm(), rec.reference = int(k);
-  }
-  const phantom::Pose ref_pose = s.frames[size_t(rec.reference)].pose;
-  std::unique_ptr<SubjectRegistration> sr;
-  try {
-    sr = std::make_unique<SubjectRegistration>(phantom::render_frame(ren, s, size_t(rec.reference), so), config);
-  } catch (const std::exception& e) {
-    rec.failure = e.what();
+  // The reference: rest frames least force first, a weak one passed over (as atlas build).
+  std::vector<size_t> rest;
+  for (size_t k = 0; k < s.frames.size(); ++k)
+    if (s.frames[k].force.norm() < 0.5) rest.push_back(k);
+  std::stable_sort(rest.begin(), rest.end(),
+                   [&](size_t a, size_t b) { return s.frames[a].force.norm() < s.frames[b].force.norm(); });
+  ChosenReference chosen = choose_reference(
+      [&](size_t i) { return degrade(phantom::render_frame(ren, s, rest[i], so), o.family); }, rest.size(), config);
+  rec.rejected_references = int(chosen.rejected.size());
+  if (!chosen.registration) {
+    rec.failure = chosen.rejected.empty() ? "no frame at rest" : chosen.rejected.front().second;
     return rec;
   }
+  rec.reference = int(rest[chosen.index]);
+  const phantom::Pose ref_pose = s.frames[size_t(rec.reference)].pose;
+  const std::unique_ptr<SubjectRegistration> sr = std::move(chosen.registration);
+  rec.nail_source = sr->warp().nail.source;
   rec.reference_canvas = sr->reference_canvas();
   const cv::Size working = sr->reference().intensity.size();
   const double scale = sr->reference().scale;
@@ -68,7 +90,7 @@ Recording make_recording(const PopulationOptions& o, int subject, bool test, con
     for (size_t k = next++; k < s.frames.size(); k = next++) {
       Frame& f = rec.frames[k];
       f.label = s.frames[k].label;
-      const cv::Mat img = phantom::render_frame(ren, s, k, so);
+      const cv::Mat img = degrade(phantom::render_frame(ren, s, k, so), o.family);
       cv::Mat canvas;
       const FrameRegistration r = sr->register_frame(img, canvas, scratch);
       if (!r.ok) {
@@ -76,6 +98,7 @@ Recording make_recording(const PopulationOptions& o, int subject, bool test, con
         continue;
       }
       f.canvas = canvas;
+      f.path = r.intrafinger.path;
       // Alignment error against the phantom's poses, over points spread across the nail.
       const phantom::Pose& pose = s.frames[k].pose;
       double ec = 0, ef = 0;

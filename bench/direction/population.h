@@ -21,6 +21,12 @@ struct PopulationOptions {
   int test_recordings = 17, test_per_class = 1;    // 17 images per class, a new pose each
   cv::Size size{320, 240};
   int threads = 2;
+  // Degraded fingers (issue 18), made from the phantom's subjects without changing the
+  // phantom: "phantom" (as rendered), "textureless" (every frame blurred, σ 5 px at
+  // 320 px width: the texture gone, as in defocus), "no-free-edge" (free_edge_width 0),
+  // "faint" (nail, lunula and free-edge colours at 15 % of their contrast to the skin).
+  // Webcam resolution is --size 160x120.
+  std::string family = "phantom";
 };
 
 struct Frame {
@@ -29,6 +35,7 @@ struct Frame {
   std::string failure;
   double coarse_err_px = 0, fine_err_px = 0;         // intrafinger alignment error vs truth [working px]
   double nail_dice_before = 0, nail_dice_after = 0;  // true nail, frame vs reference
+  RegistrationPath path = RegistrationPath::none;
 };
 
 struct Recording {
@@ -40,6 +47,8 @@ struct Recording {
   double nail_dice = 0;                                // our nail contour vs the true nail
   double atlas_dice_before = 0, atlas_dice_after = 0;  // true nail warped vs atlas disk
   int folds = 0;
+  NailSource nail_source = NailSource::none;
+  int rejected_references = 0;  // rest frames passed over before the reference
   std::vector<Frame> frames;
 };
 
