@@ -156,6 +156,8 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--family", po.family, "Degraded fingers: phantom, textureless, no-free-edge, faint (issue 18)")
       ->capture_default_str();
+  bool no_fallbacks = false;
+  app.add_flag("--no-fallbacks", no_fallbacks, "As before issue 18: no registration fallbacks");
   app.add_flag("--no-variants", no_variants);
   app.add_flag("--no-sweep", no_sweep);
   std::vector<int> sweep_ns = {2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30, 40, 50};
@@ -164,6 +166,7 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   CLI11_PARSE(app, argc, argv);
   std::sscanf(size.c_str(), "%dx%d", &po.size.width, &po.size.height);
+  po.fallbacks = !no_fallbacks;
   std::filesystem::create_directories(out_dir);
 
   const auto t0 = std::chrono::steady_clock::now();
@@ -196,6 +199,7 @@ int main(int argc, char** argv) {
     int folds_px = 0, failed = 0, frames = 0, bad_refs = 0, passed_over = 0;
     std::array<int, kRegistrationPaths> paths{};
     std::map<std::string, int> nail_sources;
+    std::array<std::vector<double>, kRegistrationPaths> err_by_path;
     for (const auto* set : {&pop.train, &pop.test}) {
       for (const Recording& r : *set) {
         if (!r.failure.empty()) {
@@ -214,6 +218,7 @@ int main(int argc, char** argv) {
             continue;
           }
           ++paths[size_t(f.path)];
+          err_by_path[size_t(f.path)].push_back(f.fine_err_px);
           ec.push_back(f.coarse_err_px), ef.push_back(f.fine_err_px), db.push_back(f.nail_dice_before),
               da.push_back(f.nail_dice_after);
         }
@@ -249,6 +254,15 @@ int main(int argc, char** argv) {
                   registered, share(RegistrationPath::corners), share(RegistrationPath::intensity),
                   share(RegistrationPath::contour), sources.c_str(), passed_over);
     md += line;
+    md += "| path | frames | alignment error median [px] | p95 [px] |\n|---|---|---|---|\n";
+    for (int q = 1; q < kRegistrationPaths; ++q) {
+      if (err_by_path[size_t(q)].empty()) continue;
+      const Stats e = stats(err_by_path[size_t(q)]);
+      std::snprintf(line, sizeof line, "| %s | %zu | %.2f | %.2f |\n", to_string(RegistrationPath(q)),
+                    err_by_path[size_t(q)].size(), e.median, e.p95);
+      md += line;
+    }
+    md += "\n";
     js["paths"] = {{"corners", paths[size_t(RegistrationPath::corners)]},
                    {"intensity", paths[size_t(RegistrationPath::intensity)]},
                    {"contour", paths[size_t(RegistrationPath::contour)]}};

@@ -57,7 +57,8 @@ Recording make_recording(const PopulationOptions& o, int subject, bool test, con
   std::stable_sort(rest.begin(), rest.end(),
                    [&](size_t a, size_t b) { return s.frames[a].force.norm() < s.frames[b].force.norm(); });
   ChosenReference chosen = choose_reference(
-      [&](size_t i) { return degrade(phantom::render_frame(ren, s, rest[i], so), o.family); }, rest.size(), config);
+      [&](size_t i) { return degrade(phantom::render_frame(ren, s, rest[i], so), o.family); },
+      o.fallbacks ? rest.size() : std::min<size_t>(1, rest.size()), config, o.fallbacks ? 5 : 1);
   rec.rejected_references = int(chosen.rejected.size());
   if (!chosen.registration) {
     rec.failure = chosen.rejected.empty() ? "no frame at rest" : chosen.rejected.front().second;
@@ -67,6 +68,7 @@ Recording make_recording(const PopulationOptions& o, int subject, bool test, con
   const phantom::Pose ref_pose = s.frames[size_t(rec.reference)].pose;
   const std::unique_ptr<SubjectRegistration> sr = std::move(chosen.registration);
   rec.nail_source = sr->warp().nail.source;
+  if (rec.nail_source == NailSource::edges) rec.nail_prior = prior_of(sr->warp().nail, sr->reference().pose);
   rec.reference_canvas = sr->reference_canvas();
   const cv::Size working = sr->reference().intensity.size();
   const double scale = sr->reference().scale;
@@ -140,11 +142,22 @@ phantom::SessionOptions session_options(const PopulationOptions& o, int subject,
   return so;
 }
 
-Population make_population(const PopulationOptions& o, const RegistrationConfig& config) {
+Population make_population(const PopulationOptions& o, const RegistrationConfig& config_in) {
+  RegistrationConfig config = config_in;
+  if (!o.fallbacks) config.intrafinger.fallbacks = false, config.nail.prior_fallback = false;
   Population p;
   for (int i = 0; i < o.subjects; ++i) {
     p.train.push_back(make_recording(o, i, false, config));
     p.test.push_back(make_recording(o, i, true, config));
+  }
+  std::vector<NailPrior> found;
+  for (const Recording& r : p.train)
+    if (r.nail_source == NailSource::edges) found.push_back(r.nail_prior);
+  if (!o.fallbacks || found.empty()) return p;
+  config.nail.prior = mean_prior(found);
+  for (int i = 0; i < o.subjects; ++i) {
+    if (p.train[size_t(i)].nail_source != NailSource::edges) p.train[size_t(i)] = make_recording(o, i, false, config);
+    if (p.test[size_t(i)].nail_source != NailSource::edges) p.test[size_t(i)] = make_recording(o, i, true, config);
   }
   return p;
 }

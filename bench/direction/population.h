@@ -27,6 +27,9 @@ struct PopulationOptions {
   // "faint" (nail, lunula and free-edge colours at 15 % of their contrast to the skin).
   // Webcam resolution is --size 160x120.
   std::string family = "phantom";
+  // Off: as before issue 18 (no intrafinger or nail fallbacks, the least-force frame is
+  // the reference).
+  bool fallbacks = true;
 };
 
 struct Frame {
@@ -48,6 +51,7 @@ struct Recording {
   double atlas_dice_before = 0, atlas_dice_after = 0;  // true nail warped vs atlas disk
   int folds = 0;
   NailSource nail_source = NailSource::none;
+  NailPrior nail_prior;  // the reference's nail in finger units (found by its edges)
   int rejected_references = 0;  // rest frames passed over before the reference
   std::vector<Frame> frames;
 };
@@ -56,7 +60,9 @@ struct Population {
   std::vector<Recording> train, test;  // one per subject
 };
 
-// Renders and registers everything (parallel over frames).
+// Renders and registers everything (parallel over frames). Like `atlas build`, the nail
+// prior is the mean of the training references' nails found by their edges; recordings
+// whose reference needed the prior are registered again with it.
 Population make_population(const PopulationOptions& o, const RegistrationConfig& config);
 
 // The session options of subject i's training (test = false) or test recording.

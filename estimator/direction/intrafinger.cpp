@@ -196,8 +196,8 @@ IntrafingerRegistrar::IntrafingerRegistrar(const FingerView& reference, const In
   ref_box_ = box;
 }
 
-bool IntrafingerRegistrar::ecc(const cv::Mat& warped, const cv::Mat& warped_mask, cv::Matx33d& E, double& rho,
-                               std::string& why) const {
+bool IntrafingerRegistrar::ecc(const cv::Mat& warped, const cv::Mat& warped_mask, const cv::Mat& frame_valid,
+                               cv::Matx33d& E, double& rho, std::string& why) const {
   if (ref_box_.width < 16 || ref_box_.height < 16) {
     why = "finger too small for intensity alignment";
     return false;
@@ -211,6 +211,9 @@ bool IntrafingerRegistrar::ecc(const cv::Mat& warped, const cv::Mat& warped_mask
   // background) is the strongest structure a textureless finger has.
   cv::Mat both = ref_mask_(ref_box_) | warped_mask(ref_box_);
   cv::dilate(both, both, cv::getStructuringElement(cv::MORPH_ELLIPSE, {9, 9}));
+  // Not where either finger leaves its image: the image border cuts both silhouettes along
+  // lines that do not correspond (they would pull the alignment along the finger).
+  both.setTo(0, ~frame_valid(ref_box_));
   cv::resize(both, mask, tmpl.size(), 0, 0, cv::INTER_NEAREST);
   cv::Mat W = cv::Mat::eye(2, 3, CV_32F);
   try {
@@ -269,7 +272,14 @@ IntrafingerResult IntrafingerRegistrar::run(const FingerView& frame) const {
   r.failure.clear();
   cv::Matx33d E;
   std::string why;
-  if (ecc(warped, warped_mask, E, r.ecc_correlation, why)) {
+  // Inside both images, 6 px clear of their borders.
+  cv::Mat valid;
+  cv::warpAffine(cv::Mat(frame.mask.size(), CV_8U, cv::Scalar(255)), valid, S, ref_texture_.size(), cv::INTER_NEAREST,
+                 cv::BORDER_CONSTANT, 0);
+  valid(cv::Rect(0, 0, valid.cols, 1)).setTo(0), valid(cv::Rect(0, valid.rows - 1, valid.cols, 1)).setTo(0);
+  valid(cv::Rect(0, 0, 1, valid.rows)).setTo(0), valid(cv::Rect(valid.cols - 1, 0, 1, valid.rows)).setTo(0);
+  cv::erode(valid, valid, cv::getStructuringElement(cv::MORPH_RECT, {13, 13}));
+  if (ecc(warped, warped_mask, valid, E, r.ecc_correlation, why)) {
     r.H = E * coarse;
     r.path = RegistrationPath::intensity;
   } else {

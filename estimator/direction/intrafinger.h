@@ -101,8 +101,8 @@ class IntrafingerRegistrar {
  private:
   IntrafingerResult corners_path(const cv::Mat& warped, const cv::Mat& warped_mask) const;
   // ECC refinement E (reference px -> reference px) of the coarsely aligned frame.
-  bool ecc(const cv::Mat& warped, const cv::Mat& warped_mask, cv::Matx33d& E, double& rho,
-           std::string& why) const;
+  bool ecc(const cv::Mat& warped, const cv::Mat& warped_mask, const cv::Mat& frame_valid, cv::Matx33d& E,
+           double& rho, std::string& why) const;
 
   IntrafingerSettings s_;
   FingerPose ref_pose_;
