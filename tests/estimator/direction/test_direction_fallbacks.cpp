@@ -6,10 +6,15 @@
 //  - a faint nail boundary at rest (nail–skin contrast scaled down): edges -> shape prior;
 //  - a weak reference frame is passed over for the next frame at rest.
 #include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <filesystem>
 
 #include <opencv2/imgproc.hpp>
 
 #include "common/error.h"
+#include "estimator/direction/atlas_file.h"
+#include "estimator/direction/classifier.h"
 #include "estimator/direction/interfinger.h"
 #include "estimator/direction/subject.h"
 #include "tests/estimator/direction/phantom_frames.h"
@@ -209,6 +214,49 @@ TEST(DirectionFallbacks, WeakReferenceGivesWayToTheNextRestFrame) {
   const ChosenReference none = choose_reference([&](size_t i) { return dark[i]; }, 2, RegistrationConfig{});
   EXPECT_FALSE(none.registration);
   EXPECT_EQ(none.rejected.size(), 2u);
+}
+
+TEST(DirectionFallbacks, LiveReferenceOnAFaintFingerThroughTheAtlasFile) {
+  // The daemon's path: an atlas file (its nail prior and fallback settings written and read
+  // back), a classifier, set_reference on a faint finger at rest (atlas_reference), then
+  // frames. Random training vectors: the classes do not matter here, the registration does.
+  std::mt19937_64 g(80);
+  std::normal_distribution<double> z;
+  FeatureSettings fs;
+  fs.resolution = 8;
+  Eigen::MatrixXd X(60, 64);
+  std::vector<int> labels;
+  for (Eigen::Index i = 0; i < X.rows(); ++i) {
+    for (Eigen::Index k = 0; k < X.cols(); ++k) X(i, k) = z(g) + (k % 6 == i % 6 ? 1.0 : 0.0);
+    labels.push_back(int(i % 6));
+  }
+  RegistrationConfig rc;
+  rc.nail.prior = NailPrior::builtin(24);
+  rc.nail.prior.centre_d = -0.6;
+  Atlas a = train_atlas(X, labels, std::vector<std::string>(60, "S"), rc, fs);
+  const std::filesystem::path file =
+      std::filesystem::temp_directory_path() / ("nf-fallback-atlas-" + std::to_string(getpid()) + ".h5");
+  write_atlas(a, file);
+  const Atlas back = read_atlas(file);
+  std::filesystem::remove(file);
+  EXPECT_EQ(back.registration.nail.prior, rc.nail.prior);
+  EXPECT_TRUE(back.registration.nail.prior_fallback);
+  EXPECT_TRUE(back.registration.intrafinger.fallbacks);
+
+  const phantom::Renderer ren(faint(phantom::make_subject(7), 0.12), kSize);
+  const cv::Mat rest = render(ren, {0, 0, 0.2}, random_pose(g), 81);
+  DirectionClassifier live(std::make_shared<const Atlas>(back));
+  live.set_reference(rest);  // throws without the nail fallback
+  ASSERT_TRUE(live.has_reference());
+  EXPECT_NE(live.subject()->warp().nail.source, NailSource::edges);
+  const DirectionResult r = live.classify(textureless(render(ren, {0, 0, 4}, random_pose(g), 82)));
+  EXPECT_TRUE(r.ok) << r.failure;
+  EXPECT_NE(r.intrafinger.path, RegistrationPath::none);
+
+  Atlas strict = back;
+  strict.registration.nail.prior_fallback = false;
+  DirectionClassifier old(std::make_shared<const Atlas>(strict));
+  EXPECT_THROW(old.set_reference(rest), Error);
 }
 
 }  // namespace
