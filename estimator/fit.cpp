@@ -290,6 +290,20 @@ ModelFile fit(const FrameSet& fs, const RegistrationSettings& reg, const Method&
     } else {
       lag = lf.score < (1 - kLagMargin) * lf.score0;  // too few frames to cross-validate, or no sequence
     }
+    // The dynamics seen directly: the pixels' responses to the force history, fitted on half
+    // the frames, explain the other half better lagged than not (estimator/pixel_lag.h).
+    // CV of predictions on hold-end frames cannot see what lag costs a stream; this can, as
+    // the lag is identified from the 500 Hz force history, not from frames during ramps.
+    if (!lag && fs.P.rows() >= 12) {
+      const ForceStream fsm = force_stream(s);
+      const PixelLags pl = fit_pixel_lags(fs.P, seconds(fs.t_ns, fsm.t0_ns), fsm.t, fsm.f);
+      selection["pixel_heldout_sse"] = pl.heldout_sse;
+      selection["pixel_heldout_sse_no_lag"] = pl.heldout_sse_no_lag;
+      if (pl.heldout_sse < pl.heldout_sse_no_lag) {
+        lag = true;
+        selection["lag_by"] = "pixel lags on held-out frames";
+      }
+    }
   }
   Eigen::MatrixXd target = fs.F;
   if (lag) {

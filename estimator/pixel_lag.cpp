@@ -137,6 +137,7 @@ PixelLags fit_pixel_lags(const Eigen::Ref<const Eigen::MatrixXd>& P, const std::
     }
   }
   out.heldout_sse = best_score;
+  out.heldout_sse_no_lag = grid.front() == 0 ? (outAB.col(0).sum() + outBA.col(0).sum()) : NAN;
   out.heldout_sse_single = best_single;
   out.cluster.resize(N);
   for (Eigen::Index j = 0; j < N; ++j) out.cluster(j) = best_in(out.sse, j, best_set);

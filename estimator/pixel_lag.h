@@ -56,6 +56,9 @@ struct PixelLags {
   // Held-out residual (summed over pixels) of the chosen clustering and of the best
   // single τ: how much the clusters earn on frames their fit did not see.
   double heldout_sse = 0, heldout_sse_single = 0;
+  // The same residual with no lag (the grid's τ = 0; NaN when the grid has none): whether
+  // the tissue's dynamics show at all, on frames the fit did not see.
+  double heldout_sse_no_lag = 0;
 };
 
 // P: k×N registered intensities at frame times frame_t_s [s]; force_t_s (strictly
