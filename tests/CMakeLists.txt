@@ -11,7 +11,7 @@ function(nf_add_gtest name)
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES SKIP_RETURN_CODE 77)
 endfunction()
 
-foreach(dir common session estimator drivers/force drivers/camera drivers/haptic control tools/phantom daemon fuzz)
+foreach(dir common session estimator drivers/force drivers/camera drivers/haptic control tools/phantom daemon clients fuzz)
   if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${dir}/CMakeLists.txt AND NOT "${dir}" IN_LIST NF_SKIP_DIRS)
     add_subdirectory(${dir})
   endif()
