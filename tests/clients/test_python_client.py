@@ -341,6 +341,14 @@ class DaemonTest(DaemonCase):
                 c.subscribe(["nonsense"])
             c.ping()
             self.assertIn(c.calibrate_status()["state"], nf.CALIBRATION_FINISHED)  # read-only: allowed here
+            # What the daemon says to a line that is not a request (id null: not tied to one).
+            c._sock.sendall(b"not json\n")
+            with self.assertRaises(nf.Malformed):
+                c.next_message(timeout=10)
+            c._sock.sendall(b'{"cmd": 5}\n')
+            with self.assertRaises(nf.InvalidRequest):
+                c.next_message(timeout=10)
+            c.ping()
         with nf.connect(self.run_dir, control=True) as c:
             with self.assertRaises(nf.InvalidValue):
                 c.tare(samples=0)
