@@ -376,11 +376,15 @@ ModelFile fit(const FrameSet& fs, const RegistrationSettings& reg, const Method&
     nlohmann::json sel = selection;
     Eigen::Vector3d rms = cv_rms_chosen;
     fit_dyn(fs, s, options, poly, can_cv, d, sel, rms);
-    if (d.clusters.clusters() > 1) {
+    // Taken when the clusters are real (more than one, estimator/pixel_lag.h) and their
+    // compensated CV error on the calibration session is not above the lag model's.
+    const bool cv_ok = !can_cv || rms.norm() <= cv_rms_chosen.norm();
+    selection["dyn_cv_rms"] = {rms(0), rms(1), rms(2)};
+    if (d.clusters.clusters() > 1 && cv_ok) {
       mf = std::move(d), selection = std::move(sel), cv_rms_chosen = rms;
       chosen = poly ? "dyn-poly" : "dyn";
     } else {
-      selection["dyn_tau_s"] = d.clusters.tau_s;  // one cluster: the lag model stands
+      selection["dyn_tau_s"] = d.clusters.tau_s;  // one cluster, or no better: the lag model stands
     }
   }
   if ((method.calibrate_cov || method.select) && can_cv) {

@@ -114,28 +114,53 @@ PixelLags fit_pixel_lags(const Eigen::Ref<const Eigen::MatrixXd>& P, const std::
     out.pixel_tau_s(j) = grid[size_t(g)];
   }
 
-  // The clustering: the set of K grid τs (K = 1..max) whose assignment, made on one half's
-  // in-sample residual, leaves the least residual on the other half; every cluster (by the
-  // whole-session assignment) keeps at least min_cluster_pixels pixels. Ties keep fewer
-  // clusters.
+  // The clustering. For each K = 1..max, the set of K grid τs whose assignment, made on one
+  // half's in-sample residual, leaves the least residual on the other half; every cluster
+  // (by the whole-session assignment) keeps at least min_cluster_pixels pixels, and no two
+  // τs are neighbours on the grid (lags that close are one lag to a camera, and two nearly
+  // equal states make the filter's force the difference of noise). A larger K replaces the
+  // one kept only when its per-pixel held-out gain is significant: mean gain > 2 standard
+  // errors over the pixels (a paired test; noise alone passes it ~2 % of the time).
+  auto heldout = [&](const std::vector<int>& set) {
+    Eigen::VectorXd e(N);
+    for (Eigen::Index j = 0; j < N; ++j)
+      e(j) = outAB(j, set[size_t(best_in(inA, j, set))]) + outBA(j, set[size_t(best_in(inB, j, set))]);
+    return e;
+  };
   std::vector<int> best_set;
-  double best_score = std::numeric_limits<double>::infinity();
+  Eigen::VectorXd best_err;
   double best_single = std::numeric_limits<double>::infinity();
   for (int K = 1; K <= std::min(s.max_clusters, G); ++K) {
     std::vector<std::vector<int>> sets;
     subsets(G, K, sets);
+    std::vector<int> k_set;
+    Eigen::VectorXd k_err;
+    double k_score = std::numeric_limits<double>::infinity();
     for (const std::vector<int>& set : sets) {
-      double score = 0;
-      std::vector<int> count(size_t(K), 0);
-      for (Eigen::Index j = 0; j < N; ++j) {
-        score += outAB(j, set[size_t(best_in(inA, j, set))]) + outBA(j, set[size_t(best_in(inB, j, set))]);
-        ++count[size_t(best_in(out.sse, j, set))];
-      }
+      bool spaced = true;
+      for (size_t c = 1; c < set.size(); ++c) spaced = spaced && set[c] - set[c - 1] >= 2;
+      if (!spaced) continue;
+      const Eigen::VectorXd e = heldout(set);
+      const double score = e.sum();
       if (K == 1) best_single = std::min(best_single, score);
-      if (K > 1 && *std::min_element(count.begin(), count.end()) < s.min_cluster_pixels) continue;
-      if (score < best_score) best_score = score, best_set = set;
+      if (K > 1) {
+        std::vector<int> count(size_t(K), 0);
+        for (Eigen::Index j = 0; j < N; ++j) ++count[size_t(best_in(out.sse, j, set))];
+        if (*std::min_element(count.begin(), count.end()) < s.min_cluster_pixels) continue;
+      }
+      if (score < k_score) k_score = score, k_set = set, k_err = e;
     }
+    if (k_set.empty()) continue;
+    if (best_set.empty()) {
+      best_set = k_set, best_err = k_err;
+      continue;
+    }
+    const Eigen::VectorXd gain = best_err - k_err;
+    const double mean = gain.mean();
+    const double sd = std::sqrt((gain.array() - mean).square().sum() / double(std::max<Eigen::Index>(N - 1, 1)));
+    if (mean > 2.0 * sd / std::sqrt(double(N))) best_set = k_set, best_err = k_err;
   }
+  const double best_score = best_err.sum();
   out.heldout_sse = best_score;
   out.heldout_sse_no_lag = grid.front() == 0 ? (outAB.col(0).sum() + outBA.col(0).sum()) : NAN;
   out.heldout_sse_single = best_single;
