@@ -14,6 +14,11 @@ add_test(NAME cli_calibration_end_to_end
   COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/cli_end_to_end.sh $<TARGET_FILE:nailforce> $<TARGET_FILE:nailforce-phantom>)
 set_tests_properties(cli_calibration_end_to_end PROPERTIES TIMEOUT 600)
 
+# Issue 17: dyn on a one-τ classic finger finds one lag cluster (predicts as lag does).
+add_test(NAME dyn_single_tau_classic
+  COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/offline/dyn_single_tau.sh $<TARGET_FILE:nailforce> $<TARGET_FILE:nailforce-phantom>)
+set_tests_properties(dyn_single_tau_classic PROPERTIES TIMEOUT 300)
+
 add_test(NAME cli_bad_input
   COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/cli_bad_input.sh $<TARGET_FILE:nailforce>)
 set_tests_properties(cli_bad_input PROPERTIES TIMEOUT 120)

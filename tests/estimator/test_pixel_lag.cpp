@@ -159,6 +159,27 @@ TEST(PixelLags, OneTimeConstantStaysOneCluster) {
   EXPECT_TRUE((pl.cluster.array() == 0).all());
 }
 
+// A saturating response (tanh in the normal force, as real pixels and the phantom's) with one
+// τ: the basis cannot follow the curve exactly, and the misfit must not pass for extra lags
+// (it once split one τ of 0.2 s into 0.199/0.202/0.224 s, and the filter diverged).
+TEST(PixelLags, ASaturatingFingerWithOneTimeConstantStaysOneCluster) {
+  const History h = make_history(300, 31);
+  std::mt19937_64 rng(32);
+  std::normal_distribution<double> n(0, 1), nn(0, 1);
+  const Eigen::MatrixXd S = lagged_at(h, 0.2, h.hold_ends);
+  const int N = 400;
+  Eigen::MatrixXd P(S.rows(), N);
+  for (int j = 0; j < N; ++j) {
+    const Eigen::Vector2d b(0.004 * n(rng), 0.004 * n(rng));
+    const double a = 0.5 + 0.05 * n(rng), amp = 0.06 * (0.5 + std::abs(n(rng))), f0 = 2 + 2 * std::abs(n(rng));
+    for (Eigen::Index i = 0; i < S.rows(); ++i)
+      P(i, j) = a + b(0) * S(i, 0) + b(1) * S(i, 1) - amp * std::tanh(S(i, 2) / f0) + 0.0005 * nn(rng);
+  }
+  const PixelLags pl = fit_pixel_lags(P, h.hold_ends, h.t, h.f);
+  EXPECT_EQ(pl.tau_s.size(), 1u) << "clusters " << pl.tau_s.size();
+  EXPECT_NEAR(pl.tau_s[0], 0.2, 0.03);
+}
+
 TEST(PixelLags, BadInputIsNamed) {
   const History h = make_history(5, 1);
   const std::vector<double> t = {1, 2, 3};
