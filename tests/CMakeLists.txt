@@ -16,3 +16,9 @@ foreach(dir common session estimator drivers/force drivers/camera drivers/haptic
     add_subdirectory(${dir})
   endif()
 endforeach()
+
+# Issue 20: the Debian package built, installed into a scratch root, run and removed
+# (tests/packaging/test_package.py; docs/daemon.md "Install and package"). As root; 77 otherwise.
+add_test(NAME package_install
+  COMMAND python3 ${CMAKE_CURRENT_SOURCE_DIR}/packaging/test_package.py ${CMAKE_SOURCE_DIR} ${CMAKE_BINARY_DIR})
+set_tests_properties(package_install PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 180 RUN_SERIAL ON)

@@ -11,10 +11,12 @@ tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 names=()
 for unit in "$@"; do
-  sed "s|/usr/bin/nailforced|$exe|" "$unit" > "$tmp/$(basename "$unit")"
+  sed "s|/usr/sbin/nailforced|$exe|" "$unit" > "$tmp/$(basename "$unit")"
   names+=("$tmp/$(basename "$unit")")
 done
-out=$(systemd-analyze verify "${names[@]}" 2>&1) || { echo "$out"; exit 1; }
+# --man=no: the Documentation= man pages are not installed on a build machine; the package
+# test (tests/packaging/test_package.sh) verifies the installed units with their man pages.
+out=$(systemd-analyze verify --man=no "${names[@]}" 2>&1) || { echo "$out"; exit 1; }
 # verify exits 0 on some warnings: any line about our units is a failure.
 if echo "$out" | grep -i "nailforced"; then exit 1; fi
 echo "systemd-analyze verify: clean (${names[*]##*/})"
