@@ -21,7 +21,8 @@ MAN_OF = {"protocol.md": "nailforce-protocol(7)", "daemon.md": "nailforced(8)", 
 
 def esc(s):
     s = s.replace("\\", "\\e")
-    return s
+    # Non-ASCII (≤, —, σ, ...) as groff's \[uXXXX], so no reader depends on the locale.
+    return "".join(c if ord(c) < 128 else f"\\[u{ord(c):04X}]" for c in s)
 
 
 def inline(s):
