@@ -23,9 +23,11 @@
    run (when absent) and removed after.
 5. The installed CLI: --version, and a tiny phantom session -> import -> fit -> validate.
 6. The installed unit, as installed but for paths into R (ExecStart, --config,
-   ReadWritePaths), started under a real systemd user manager (scripts/systemd-restart-check's):
-   User=nailforce, the hardening, Type=notify; the CLI reaches it in its RuntimeDirectory
-   and records into its StateDirectory; it stops cleanly.
+   ReadWritePaths) and its output to a file, started under a real systemd user manager
+   (scripts/systemd-restart-check's): Type=notify, the watchdog, all the hardening; the CLI
+   reaches it in its RuntimeDirectory and records; it stops cleanly. A user manager does
+   not apply User= (nor the capability bounding set), so its config leaves out the socket
+   groups; step 4 ran the daemon as user nailforce with them.
 7. Removal: `dpkg -r` removes the programs, units and man pages, keeps the conffile and
    /var/lib/nailforce with a recording in it, and the accounts; `dpkg --purge` removes the
    conffile and still keeps /var/lib/nailforce.
@@ -254,7 +256,8 @@ def main():
         cg = sdcheck.OwnCgroup(f"nailforce-pkg-check-{os.getpid()}")
         um = None
         try:
-            os.environ["XDG_STATE_HOME"] = os.path.join(d, "state")
+            os.environ["XDG_STATE_HOME"] = os.path.join(d, "state")  # StateDirectory= of a user unit
+            os.makedirs(os.environ["XDG_STATE_HOME"])
             um = sdcheck.UserManager(os.path.join(d, "um"), cg)
             os.chmod(os.path.join(d, "um"), 0o755)
             xdg = um.env["XDG_RUNTIME_DIR"]
@@ -301,21 +304,23 @@ def main():
 
             def without(text, keys):
                 return "\n".join(l for l in text.splitlines() if l.split("=", 1)[0] not in keys) + "\n"
-            started, st = start(unit)
+            # The whole installed unit, up to three tries: on this machine its mount namespace
+            # setup (ProtectSystem=, PrivateTmp=, ProtectKernel*=, ...) now and then fails with
+            # 226 NAMESPACE for a user manager's service, and passes on the next start.
             refused = []
+            for attempt in range(3):
+                started, st = start(unit)
+                if started or st["ExecMainStatus"] not in ("203", "226"):
+                    break
             first = st
-            if not started:
-                # Some settings cannot be applied to a user manager's service on this machine
-                # (PID 1 is not systemd; /proc and /sys may be locked mounts of the container):
-                # 226 NAMESPACE, 203 EXEC, or READY=1 never arriving. Each [Service] setting is
-                # tried alone on top of the bare unit (ExecStart, Type, NotifyAccess, output,
-                # RuntimeDirectory); those that fail alone are dropped and named, the rest kept.
-                # The bare unit must start.
+            if not started and st["ExecMainStatus"] in ("203", "226"):
+                # Still refused: each [Service] setting is tried alone on top of the bare unit
+                # (ExecStart, Type, NotifyAccess, output, RuntimeDirectory); those that fail
+                # alone are dropped and named in the output. The bare unit must start; any
+                # other failure fails the test.
                 keep = ("ExecStart", "Type", "NotifyAccess", "StandardOutput", "StandardError", "RuntimeDirectory")
-                lines = unit.splitlines()
-                sec = ""
-                service_keys = []
-                for l in lines:
+                sec, service_keys = "", []
+                for l in unit.splitlines():
                     if l.startswith("["):
                         sec = l
                     elif sec == "[Service]" and "=" in l and not l.startswith("#"):
@@ -326,10 +331,10 @@ def main():
                                                                open(ulog).read()[-2000:])
                 refused = [k for k in service_keys if not start(without(unit, [m for m in service_keys if m != k]))[0]]
                 started, st = start(without(unit, refused))
-            print(f"user manager: the whole unit {'started' if not refused else 'did not start'}"
-                  + (f" ({first['ActiveState']}, exit {first['ExecMainStatus']}); settings refused here: {refused}"
-                     if refused else ""), flush=True)
-            assert started, (st, open(ulog).read()[-2000:] if os.path.exists(ulog) else "")
+                print(f"NOTE: the whole unit failed {attempt + 1} times here ({first['ActiveState']}, exit "
+                      f"{first['ExecMainStatus']}); started without {refused}", flush=True)
+            assert started, ("the installed unit did not start under the user manager", st,
+                             open(ulog).read()[-2000:] if os.path.exists(ulog) else "")
             owner = pwd.getpwuid(os.stat(f"/proc/{st['MainPID']}").st_uid).pw_name
             caps = [l.split()[1] for l in open(f"/proc/{st['MainPID']}/status") if l.startswith("CapBnd:")][0]
             # Not asserted: a user manager applies neither User= nor (here) the empty
@@ -345,11 +350,11 @@ def main():
             um.ctl("stop", "nailforced.service")
             st2 = um.show("nailforced.service", "ActiveState", "Result", "ExecMainStatus")
             assert st2["ActiveState"] == "inactive" and st2["Result"] == "success", st2
-            ok(f"installed unit under systemd --user: active (Type=notify, READY=1), MainPID {st['MainPID']}; CLI status "
-               f"and a recording through its RuntimeDirectory; stopped cleanly; "
-               + (f"without {', '.join(refused)} (refused here: with them {first['ActiveState']}, exit "
-                  f"{first['ExecMainStatus']})" if refused else "with every setting of the installed unit")
-               + f" (a user manager ignores User= and the capability bounding set: ran as {owner}, CapBnd {caps})")
+            ok(f"installed unit under systemd --user with "
+               + (f"every setting it ships (start {attempt + 1})" if not refused else f"all but {', '.join(refused)}")
+               + ": active (Type=notify, READY=1), "
+               f"MainPID {st['MainPID']}; CLI status and a recording through its RuntimeDirectory; stopped cleanly "
+               f"(a user manager ignores User= and the capability bounding set: ran as {owner}, CapBnd {caps})")
         finally:
             if um:
                 um.ctl("stop", "nailforced.service", check=False)
