@@ -295,7 +295,8 @@ def main():
                 t0 = time.time()
                 while True:  # Type=notify: active once READY=1 arrived (the daemon: well under 1 s)
                     st = um.show("nailforced.service", "ActiveState", "MainPID", "Result", "ExecMainStatus")
-                    if st["ActiveState"] in ("active", "failed") or time.time() - t0 > 8:
+                    if st["ActiveState"] in ("active", "failed") or st["ExecMainStatus"] in ("203", "226") \
+                            or time.time() - t0 > 8:
                         break
                     time.sleep(0.1)
                 if st["ActiveState"] != "active":
@@ -312,7 +313,7 @@ def main():
                 started, st = start(unit)
                 if started or st["ExecMainStatus"] not in ("203", "226"):
                     break
-            first = st
+            first, first_ok = st, started
             if not started and st["ExecMainStatus"] in ("203", "226"):
                 # Still refused: each [Service] setting is tried alone on top of the bare unit
                 # (ExecStart, Type, NotifyAccess, output, RuntimeDirectory); those that fail
@@ -351,7 +352,8 @@ def main():
             st2 = um.show("nailforced.service", "ActiveState", "Result", "ExecMainStatus")
             assert st2["ActiveState"] == "inactive" and st2["Result"] == "success", st2
             ok(f"installed unit under systemd --user with "
-               + (f"every setting it ships (start {attempt + 1})" if not refused else f"all but {', '.join(refused)}")
+               + ("every setting it ships" if not refused else f"all but {', '.join(refused)}")
+               + (f" (after {attempt + 1} failed starts, NOTE above)" if not first_ok else "")
                + ": active (Type=notify, READY=1), "
                f"MainPID {st['MainPID']}; CLI status and a recording through its RuntimeDirectory; stopped cleanly "
                f"(a user manager ignores User= and the capability bounding set: ran as {owner}, CapBnd {caps})")
