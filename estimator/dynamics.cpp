@@ -240,48 +240,34 @@ void LagCompensator::set_intensity(const Eigen::Vector3d& q_n2_per_s) {
 }
 
 AdaptiveLagCompensator::AdaptiveLagCompensator(const LagSettings& s, int window, int refit_every)
-    : kf_(s), window_(window), refit_every_(refit_every) {
+    : kf_(s), window_(window, refit_every, Sample{Force3::Zero(), Eigen::Vector3d::Zero()}) {
   if (window < 16 || refit_every < 1) throw Error("adaptive lag compensator: window >= 16 and refit_every >= 1");
-  t_ring_.assign(size_t(window), 0);
-  z_ring_.setZero(window, 3);
-  v_ring_.setZero(window, 3);
 }
 
 void AdaptiveLagCompensator::reset() {
   kf_.reset();
-  head_ = count_ = since_refit_ = 0;
+  window_.clear();
 }
 
 void AdaptiveLagCompensator::update(double t_s, const Force3& z, const Eigen::Vector3d& z_var, Force3& f,
                                     Eigen::Vector3d& f_var) {
-  if (count_ > 0 && !(t_s > t_ring_[size_t((head_ + window_ - 1) % window_)])) {
-    reset();  // time went backwards (a new stream): start over
-  }
-  t_ring_[size_t(head_)] = t_s;
-  z_ring_.row(head_) = z.transpose();
-  v_ring_.row(head_) = z_var.transpose();
-  head_ = (head_ + 1) % window_;
-  count_ = std::min(count_ + 1, window_);
-  if (++since_refit_ >= refit_every_ && count_ >= refit_every_) {
-    since_refit_ = 0;
-    refit();
-  }
+  if (window_.count() > 0 && !(t_s > window_.last_t())) reset();  // time went backwards (a new stream): start over
+  if (window_.push(t_s, Sample{z, z_var})) refit();
   kf_.update(t_s, z, z_var, f, f_var);
 }
 
 void AdaptiveLagCompensator::refit() {
-  std::vector<double> t(static_cast<size_t>(count_));
-  Eigen::MatrixXd Z(count_, 3), V(count_, 3);
-  const int first = (head_ + window_ - count_) % window_;
-  for (int i = 0; i < count_; ++i) {
-    const int j = (first + i) % window_;
-    t[size_t(i)] = t_ring_[size_t(j)];
-    Z.row(i) = z_ring_.row(j);
-    V.row(i) = v_ring_.row(j);
-  }
-  const LagNoise n = fit_lag_noise(t, Z, V, kf_.settings());
-  if (n.innovations >= 8) {
-    kf_.set_intensity(n.q_n2_per_s);
+  const int n = window_.count();
+  std::vector<double> t;
+  Eigen::MatrixXd Z(n, 3), V(n, 3);
+  window_.each([&](double ti, const Sample& s) {
+    Z.row(Eigen::Index(t.size())) = s.z.transpose();
+    V.row(Eigen::Index(t.size())) = s.v.transpose();
+    t.push_back(ti);
+  });
+  const LagNoise ln = fit_lag_noise(t, Z, V, kf_.settings());
+  if (ln.innovations >= 8) {
+    kf_.set_intensity(ln.q_n2_per_s);
     ++refits_;
   }
 }

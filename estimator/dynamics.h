@@ -87,6 +87,50 @@ class LagCompensator {
   Eigen::Matrix<double, 3, 3> P_;   // per axis: P00, P01, P11
 };
 
+// The sliding window and refit schedule the adaptive filters share (AdaptiveLagCompensator
+// here, AdaptiveMultiLagFilter in pixel_lag.h): the last `window` (time, sample) pairs, and a
+// refit due every `refit_every` of them once that many are held. Slots are allocated once
+// (`blank` gives their shape), so push() copies into them and does not allocate.
+template <class Sample>
+class RefitWindow {
+ public:
+  RefitWindow(int window, int refit_every, const Sample& blank)
+      : window_(window), refit_every_(refit_every), t_(static_cast<size_t>(window > 0 ? window : 0), 0.0),
+        s_(static_cast<size_t>(window > 0 ? window : 0), blank) {}
+  // Empties the window (a new stream).
+  void clear() { head_ = count_ = since_refit_ = 0; }
+  // The time of the newest sample; only meaningful when count() > 0.
+  double last_t() const { return t_[static_cast<size_t>((head_ + window_ - 1) % window_)]; }
+  int count() const { return count_; }
+  // Adds a sample; returns true when a refit is due now.
+  bool push(double t, const Sample& s) {
+    t_[static_cast<size_t>(head_)] = t;
+    s_[static_cast<size_t>(head_)] = s;
+    head_ = (head_ + 1) % window_;
+    count_ = count_ + 1 < window_ ? count_ + 1 : window_;
+    if (++since_refit_ >= refit_every_ && count_ >= refit_every_) {
+      since_refit_ = 0;
+      return true;
+    }
+    return false;
+  }
+  // Calls fn(t, sample) for the samples held, oldest first.
+  template <class Fn>
+  void each(Fn&& fn) const {
+    const int first = (head_ + window_ - count_) % window_;
+    for (int i = 0; i < count_; ++i) {
+      const size_t j = static_cast<size_t>((first + i) % window_);
+      fn(t_[j], s_[j]);
+    }
+  }
+
+ private:
+  int window_, refit_every_;
+  std::vector<double> t_;
+  std::vector<Sample> s_;
+  int head_ = 0, count_ = 0, since_refit_ = 0;
+};
+
 // The live path's compensation: LagCompensator with its random-walk intensity re-fitted
 // (fit_lag_noise) to the last `window` predictions every `refit_every` of them, so it
 // follows how fast this session's force actually changes rather than the calibration
@@ -101,12 +145,14 @@ class AdaptiveLagCompensator {
   int refits() const { return refits_; }
 
  private:
+  struct Sample {
+    Force3 z;
+    Eigen::Vector3d v;
+  };
   void refit();
   LagCompensator kf_;
-  int window_, refit_every_;
-  std::vector<double> t_ring_;
-  Eigen::MatrixXd z_ring_, v_ring_;  // window×3
-  int head_ = 0, count_ = 0, since_refit_ = 0, refits_ = 0;
+  RefitWindow<Sample> window_;
+  int refits_ = 0;
 };
 
 // Offline: forward filter and Rauch–Tung–Striebel smoother per stream segment (split at

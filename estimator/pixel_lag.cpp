@@ -354,42 +354,32 @@ Eigen::Vector3d fit_multi_lag_noise(const std::vector<double>& t_s, const std::v
 namespace nf {
 
 AdaptiveMultiLagFilter::AdaptiveMultiLagFilter(const MultiLagSettings& s, int window, int refit_every)
-    : kf_(s), window_(window), refit_every_(refit_every) {
+    : kf_(s),
+      window_(window, refit_every,
+              Sample{Eigen::MatrixXd::Zero(kf_.clusters(), 3), Eigen::MatrixXd::Zero(kf_.clusters(), 3)}),
+      next_{Eigen::MatrixXd::Zero(kf_.clusters(), 3), Eigen::MatrixXd::Zero(kf_.clusters(), 3)} {
   if (window < 16 || refit_every < 1) throw Error("adaptive multi-lag filter: window >= 16 and refit_every >= 1");
-  t_ring_.assign(size_t(window), 0);
-  z_ring_.assign(size_t(window), Eigen::MatrixXd::Zero(kf_.clusters(), 3));
-  v_ring_.assign(size_t(window), Eigen::MatrixXd::Zero(kf_.clusters(), 3));
 }
 
 void AdaptiveMultiLagFilter::reset() {
   kf_.reset();
-  head_ = count_ = since_refit_ = 0;
+  window_.clear();
 }
 
 void AdaptiveMultiLagFilter::update(double t_s, const Eigen::Ref<const Eigen::MatrixXd>& z,
                                     const Eigen::Ref<const Eigen::MatrixXd>& z_var, Eigen::Vector3d& f,
                                     Eigen::Vector3d& f_var) {
-  if (count_ > 0 && !(t_s > t_ring_[size_t((head_ + window_ - 1) % window_)])) reset();  // a new stream
-  t_ring_[size_t(head_)] = t_s;
-  z_ring_[size_t(head_)] = z;
-  v_ring_[size_t(head_)] = z_var;
-  head_ = (head_ + 1) % window_;
-  count_ = std::min(count_ + 1, window_);
-  if (++since_refit_ >= refit_every_ && count_ >= refit_every_) {
-    since_refit_ = 0;
-    refit();
-  }
+  if (window_.count() > 0 && !(t_s > window_.last_t())) reset();  // a new stream
+  next_.z = z;
+  next_.v = z_var;
+  if (window_.push(t_s, next_)) refit();
   kf_.update(t_s, z, z_var, f, f_var);
 }
 
 void AdaptiveMultiLagFilter::refit() {
   std::vector<double> t;
   std::vector<Eigen::MatrixXd> z, v;
-  const int first = (head_ + window_ - count_) % window_;
-  for (int i = 0; i < count_; ++i) {
-    const size_t j = size_t((first + i) % window_);
-    t.push_back(t_ring_[j]), z.push_back(z_ring_[j]), v.push_back(v_ring_[j]);
-  }
+  window_.each([&](double ti, const Sample& s) { t.push_back(ti), z.push_back(s.z), v.push_back(s.v); });
   kf_.set_intensity(fit_multi_lag_noise(t, z, v, kf_.settings()));
   ++refits_;
 }

@@ -32,6 +32,8 @@
 
 #include <Eigen/Core>
 
+#include "estimator/dynamics.h"
+
 namespace nf {
 
 inline constexpr int kMaxLagClusters = 4;
@@ -131,12 +133,14 @@ class AdaptiveMultiLagFilter {
   int refits() const { return refits_; }
 
  private:
+  struct Sample {
+    Eigen::MatrixXd z, v;  // K×3
+  };
   void refit();
   MultiLagFilter kf_;
-  int window_, refit_every_;
-  std::vector<double> t_ring_;
-  std::vector<Eigen::MatrixXd> z_ring_, v_ring_;
-  int head_ = 0, count_ = 0, since_refit_ = 0, refits_ = 0;
+  RefitWindow<Sample> window_;
+  Sample next_;  // the sample being pushed (its storage reused)
+  int refits_ = 0;
 };
 
 // Offline: forward filter and RTS smoother per stream segment (split at gaps >

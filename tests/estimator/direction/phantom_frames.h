@@ -45,4 +45,10 @@ inline cv::Mat true_nail(const phantom::Renderer& r, const phantom::Pose& pose) 
   return (m >= uint8_t(phantom::Region::NailMiddle)) & (m <= uint8_t(phantom::Region::NailOther));
 }
 
+// A frame of r's finger under force f and pose p, its camera noise seeded by `seed`.
+inline cv::Mat render(const phantom::Renderer& r, const Eigen::Vector3d& f, const phantom::Pose& p, uint64_t seed) {
+  std::mt19937_64 g(seed);
+  return r.render(f, p, 0.3, 1.0, g);
+}
+
 }  // namespace nf::direction::testing

@@ -24,14 +24,11 @@ namespace {
 
 using testing::class_force;
 using testing::random_pose;
+using testing::render;
 using testing::true_nail;
 
 const cv::Size kSize(320, 240);
 
-cv::Mat render(const phantom::Renderer& r, const Eigen::Vector3d& f, const phantom::Pose& p, uint64_t seed) {
-  std::mt19937_64 g(seed);
-  return r.render(f, p, 0.3, 1.0, g);
-}
 
 // Defocus: the skin's and nail's texture (a few DN over 1–3 px) blurred away.
 cv::Mat textureless(const cv::Mat& img) {
