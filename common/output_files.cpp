@@ -2,6 +2,7 @@
 
 #include <dirent.h>
 #include <fcntl.h>
+#include <pthread.h>
 #include <signal.h>
 #include <stdio.h>
 #include <unistd.h>
@@ -73,8 +74,16 @@ void remove_tree_at(int dirfd, const char* name, int depth) {
   }
 }
 
+// Set by the first thread to enter the handler. A second signal (another Ctrl-C, a SIGTERM
+// from systemd, or one delivered to another thread) must not end the process while the first
+// is still removing temporaries: the handler stays installed, and a later entrant waits for
+// the first to end the process.
+std::atomic<int> g_cleaning{0};
+
 extern "C" void remove_temporaries_and_die(int sig) {
-  const int saved = errno;
+  if (g_cleaning.exchange(1, std::memory_order_acq_rel) != 0) {
+    for (;;) pause();  // the first entrant removes the temporaries and ends the process
+  }
   for (Slot& s : g_slots) {
     if (s.state.load(std::memory_order_acquire) != 2) continue;
     if (s.directory) {
@@ -83,10 +92,18 @@ extern "C" void remove_temporaries_and_die(int sig) {
       unlink(s.path);
     }
   }
-  errno = saved;
-  // SA_RESETHAND restored the default action: the re-raised signal ends the process as
-  // soon as this handler returns.
+  // The default action, then the signal again: it ends the process as the user asked (exit
+  // status 128 + sig), once this thread unblocks it.
+  struct sigaction dfl {};
+  dfl.sa_handler = SIG_DFL;
+  sigemptyset(&dfl.sa_mask);
+  sigaction(sig, &dfl, nullptr);
+  sigset_t set;
+  sigemptyset(&set);
+  sigaddset(&set, sig);
   raise(sig);
+  pthread_sigmask(SIG_UNBLOCK, &set, nullptr);
+  for (;;) pause();
 }
 
 std::string without_trailing_separators(const fs::path& p) {
@@ -161,7 +178,7 @@ void remove_temporaries_on_signals() {
     if (sigaction(sig, nullptr, &old) == 0 && old.sa_handler == SIG_IGN) continue;  // e.g. nohup
     struct sigaction sa {};
     sa.sa_handler = remove_temporaries_and_die;
-    sa.sa_flags = SA_RESETHAND;
+    sa.sa_flags = 0;  // not SA_RESETHAND: a second signal during the clean-up must not kill it
     sigemptyset(&sa.sa_mask);
     sigaddset(&sa.sa_mask, SIGINT);
     sigaddset(&sa.sa_mask, SIGTERM);
