@@ -71,6 +71,11 @@ Eigen::MatrixXd lag_first_order(const std::vector<double>& t_s,
   return y;
 }
 
+Eigen::MatrixXd lagged_at(const std::vector<double>& t_s, const Eigen::Ref<const Eigen::MatrixXd>& x, double tau_s,
+                          const std::vector<double>& t_query) {
+  return interpolate_rows(t_s, lag_first_order(t_s, x, tau_s), t_query);
+}
+
 Eigen::MatrixXd interpolate_rows(const std::vector<double>& t_s,
                                  const Eigen::Ref<const Eigen::MatrixXd>& Y,
                                  const std::vector<double>& t_query) {

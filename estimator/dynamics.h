@@ -34,6 +34,11 @@ namespace nf {
 Eigen::MatrixXd lag_first_order(const std::vector<double>& t_s,
                                 const Eigen::Ref<const Eigen::MatrixXd>& x, double tau_s);
 
+// The force the tissue shows at t_query: x (sampled at t_s) through the lag τ, then
+// interpolated (lag_first_order, interpolate_rows). The regression target of every lag fit.
+Eigen::MatrixXd lagged_at(const std::vector<double>& t_s, const Eigen::Ref<const Eigen::MatrixXd>& x, double tau_s,
+                          const std::vector<double>& t_query);
+
 // Y (k×m, sampled at increasing t_s) linearly interpolated at t_query (clamped at the
 // ends). Returns t_query.size()×m.
 Eigen::MatrixXd interpolate_rows(const std::vector<double>& t_s,

@@ -105,7 +105,7 @@ ForceStream force_stream(const session::Session& s) {
 
 // The force the tissue shows at each frame: the stream through the lag τ (001 §VIII).
 Eigen::MatrixXd lagged_force(const ForceStream& fsm, const std::vector<double>& frame_t, double tau) {
-  return interpolate_rows(fsm.t, lag_first_order(fsm.t, fsm.f, tau), frame_t);
+  return lagged_at(fsm.t, fsm.f, tau, frame_t);
 }
 
 struct LagFit {
@@ -185,12 +185,6 @@ Eigen::MatrixXd sd_of(const std::vector<Eigen::Matrix3d>& cov) {
   Eigen::MatrixXd sd(Eigen::Index(cov.size()), 3);
   for (size_t i = 0; i < cov.size(); ++i) sd.row(Eigen::Index(i)) = cov[i].diagonal().cwiseSqrt().transpose();
   return sd;
-}
-
-Eigen::MatrixXd columns(const Eigen::MatrixXd& P, const std::vector<int>& cols) {
-  Eigen::MatrixXd out(P.rows(), Eigen::Index(cols.size()));
-  for (size_t j = 0; j < cols.size(); ++j) out.col(Eigen::Index(j)) = P.col(cols[j]);
-  return out;
 }
 
 // Method dyn: the lag clusters (estimator/lag_clusters.h) beside the whole-frame lag model,

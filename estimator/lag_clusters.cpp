@@ -9,15 +9,11 @@
 
 namespace nf {
 
-namespace {
-
 Eigen::MatrixXd columns(const Eigen::Ref<const Eigen::MatrixXd>& P, const std::vector<int>& cols) {
   Eigen::MatrixXd out(P.rows(), Eigen::Index(cols.size()));
   for (size_t j = 0; j < cols.size(); ++j) out.col(Eigen::Index(j)) = P.col(cols[j]);
   return out;
 }
-
-}  // namespace
 
 double lag_fit_score(const Eigen::Ref<const Eigen::MatrixXd>& P, const Eigen::MatrixXd& target, int rows, int cols,
                      const FitOptions& options) {
@@ -49,9 +45,7 @@ LagClusterModel fit_lag_clusters(const Eigen::Ref<const Eigen::MatrixXd>& P, con
     for (size_t c = 0; c < tau.size() && failed == tau.size(); ++c) {
       const Eigen::MatrixXd Pc = columns(P, members[c]);
       const int n = int(members[c].size());
-      auto lagged = [&](double t) {
-        return interpolate_rows(force_t_s, lag_first_order(force_t_s, force, t), frame_t_s);
-      };
+      auto lagged = [&](double t) { return lagged_at(force_t_s, force, t, frame_t_s); };
       try {
         const double refined =
             estimate_tau(tau_grid, [&](double t) { return lag_fit_score(Pc, lagged(t), 1, n, options); }).tau_s;
@@ -98,20 +92,22 @@ LagClusterPredictor::LagClusterPredictor(const LagClusterModel& m) : m_(m) {
                   " pixels for " + std::to_string(m.pixels[c].size()));
     pred_.emplace_back(m.models[c]);
     sub_.emplace_back(Eigen::Index(m.pixels[c].size()));
+    for (int px : m.pixels[c]) {
+      if (px < 0) throw Error("lag cluster " + std::to_string(c) + ": a negative pixel index");
+      max_pixel_ = std::max(max_pixel_, px);
+    }
   }
 }
 
 void LagClusterPredictor::estimate(const Eigen::Ref<const Eigen::VectorXd>& p, Eigen::MatrixXd& z,
                                    Eigen::MatrixXd& z_var) const {
+  if (max_pixel_ >= p.size()) throw Error("lag cluster: pixel index outside the frame");
   const Eigen::Index K = Eigen::Index(pred_.size());
   if (z.rows() != K || z.cols() != 3) z.resize(K, 3);
   if (z_var.rows() != K || z_var.cols() != 3) z_var.resize(K, 3);
   for (size_t c = 0; c < pred_.size(); ++c) {
     const std::vector<int>& px = m_.pixels[c];
-    for (size_t j = 0; j < px.size(); ++j) {
-      if (px[j] < 0 || px[j] >= p.size()) throw Error("lag cluster: pixel index outside the frame");
-      sub_[c](Eigen::Index(j)) = p(px[j]);
-    }
+    for (size_t j = 0; j < px.size(); ++j) sub_[c](Eigen::Index(j)) = p(px[j]);
     const Prediction r = pred_[c].predict(sub_[c]);
     if (!r.usable || !r.f.allFinite()) {
       z.row(Eigen::Index(c)).setZero();

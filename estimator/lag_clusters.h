@@ -27,6 +27,9 @@ struct LagClusterModel {
   MultiLagSettings filter_settings(const Eigen::Vector3d& q) const { return {tau_s, q, max_gap_s}; }
 };
 
+// The columns `cols` of P (a lag cluster's pixels of every frame).
+Eigen::MatrixXd columns(const Eigen::Ref<const Eigen::MatrixXd>& P, const std::vector<int>& cols);
+
 // How well the force the tissue shows explains the images: the in-sample prediction error of
 // a linear model of P fitted against `target` (k×3, the force lagged by a candidate τ), each
 // axis relative to the target's variance (so a smoother target is not rewarded for being
@@ -58,6 +61,7 @@ class LagClusterPredictor {
   const LagClusterModel& m_;
   std::vector<Predictor> pred_;
   mutable std::vector<Eigen::VectorXd> sub_;
+  int max_pixel_ = -1;  // the largest pixel index of any cluster (checked once per frame)
 };
 
 }  // namespace nf

@@ -97,7 +97,7 @@ PixelLags fit_pixel_lags(const Eigen::Ref<const Eigen::MatrixXd>& P, const std::
   // other half (held out).
   Eigen::MatrixXd inA(N, G), inB(N, G), outAB(N, G), outBA(N, G);
   for (int g = 0; g < G; ++g) {
-    const Eigen::MatrixXd S = interpolate_rows(force_t_s, lag_first_order(force_t_s, force, grid[size_t(g)]), frame_t_s);
+    const Eigen::MatrixXd S = lagged_at(force_t_s, force, grid[size_t(g)], frame_t_s);
     const Eigen::MatrixXd X = basis(S);
     out.sse.col(g) = column_sse(Pm - X * solve(X, Pm));
     const Eigen::MatrixXd XA = take_rows(X, ra), XB = take_rows(X, rb);

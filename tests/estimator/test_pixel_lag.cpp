@@ -78,7 +78,7 @@ History make_grasp(double seconds, uint64_t seed) {
 }
 
 Eigen::MatrixXd lagged_at(const History& h, double tau, const std::vector<double>& t) {
-  return interpolate_rows(h.t, lag_first_order(h.t, h.f, tau), t);
+  return nf::lagged_at(h.t, h.f, tau, t);
 }
 
 // N pixels, pixel j with lag taus[j % taus.size()]: p = a + b·s + c s_z² + noise.
